@@ -1,0 +1,32 @@
+# Short entry points; the real build is setup.py + madrl_fast/_build.py (cffi).
+PYTHON ?= python3
+DEB_PACKAGES := g++ libbox2d-dev libeigen3-dev
+ASAN_LIB = $(shell g++ -print-file-name=libasan.so)
+
+.PHONY: all deps test bench sanitize clean
+
+all:
+	$(PYTHON) setup.py -q build_ext --inplace
+
+deps:
+	@missing=$$(for p in $(DEB_PACKAGES); do dpkg -s $$p >/dev/null 2>&1 || echo $$p; done); \
+	if [ -n "$$missing" ]; then apt-get update && apt-get install -y $$missing; \
+	else echo "Debian build dependencies present"; fi
+
+test: all
+	$(PYTHON) -m pytest
+
+bench: all
+	$(PYTHON) -m madrl_fast.bench pursuit --vs-pettingzoo
+
+# ASan + UBSan build of the kernels, then the env tests under it (Python itself is not
+# instrumented, so the sanitizer runtime is preloaded and leak checks are left off).
+sanitize: clean
+	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
+	LD_PRELOAD=$(ASAN_LIB) ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
+	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	$(PYTHON) -m pytest tests -k "not learner" -p no:cacheprovider
+	$(MAKE) clean all
+
+clean:
+	rm -rf build madrl_fast/_madrl*.so madrl_fast/_madrl.cpp *.egg-info

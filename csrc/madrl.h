@@ -1,0 +1,167 @@
+/*
+ * madrl.h -- the C ABI of madrl_fast's batched environment kernels.
+ *
+ * The region between the BEGIN_CDEF and END_CDEF markers is plain C that cffi parses at build
+ * time (madrl_fast/_build.py); it is the single source of truth for every declaration.  Keep it
+ * free of preprocessor conditionals and includes.
+ *
+ * Conventions
+ * -----------
+ * - Every entry point returns an int32_t status (MADRL_OK or an error code) and, on error, sets a
+ *   thread-local message readable with madrl_last_error() until the next failing call on the same
+ *   thread.  No C++ exception, abort, exit or print crosses this boundary.
+ * - Ownership: the caller (numpy) owns every buffer.  A kernel borrows a pointer for the duration
+ *   of one call and keeps none.  A handle owns only its internal simulation state.
+ * - Threading: one handle must not be used from two threads at once; different handles may be
+ *   stepped concurrently (cffi releases the GIL).  `num_threads` > 1 makes a handle split its envs
+ *   over its own worker threads; results are identical for every thread count because each env
+ *   draws only from its own RNG, seeded from (seed, env index).
+ * - ABI version: MADRL_ABI_VERSION changes with any signature, struct or layout change; the
+ *   Python loader refuses an extension built from another version.
+ *
+ * Row layout (A = agents per env, N = num_envs * A, row r = env * A + agent)
+ * --------------------------------------------------------------------------
+ *
+ *   obs        float32[N, obs_dim]    row 0: env 0 agent 0   |  env e, agent a  ->  row e*A + a
+ *   final_obs  float32[N, obs_dim]    row 1: env 0 agent 1   |
+ *   rewards    float32[N]             ...                    |  per-env buffers are indexed by e:
+ *   actions    int32[N] (discrete)    row A: env 1 agent 0   |  terminated, truncated, episode_*
+ *
+ * Autoreset is same-step: when env e's episode ends (termination or truncation), its rows carry
+ * that step's rewards and flags, final_obs holds the episode's last observation, the episode_*
+ * buffers hold its statistics, and obs already holds the first observation of the next episode.
+ * final_obs and episode_* rows of envs whose episode did not end are left untouched.
+ */
+#ifndef MADRL_H_
+#define MADRL_H_
+
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+// BEGIN_CDEF
+#define MADRL_ABI_VERSION 1
+
+#define MADRL_OK 0
+#define MADRL_ERR_ARG 1
+#define MADRL_ERR_STATE 2
+#define MADRL_ERR_ALLOC 3
+#define MADRL_ERR_INTERNAL 4
+
+int32_t madrl_abi_version(void);
+const char* madrl_last_error(void);
+
+/* ---------------------------------------------------------------- Pursuit ------------------- */
+
+/* Enumerations used by MadrlPursuitConfig (the Python config uses the names in comments). */
+#define MADRL_PURSUIT_MAP_RECTANGLE 0 /* "rectangle": centre block of the spec's rectangle rule */
+#define MADRL_PURSUIT_MAP_COMPLEX 1   /* "complex": the five fixed rectangles */
+#define MADRL_PURSUIT_MAP_RANDOM 2    /* "random": multi-scale random map, redrawn every reset */
+#define MADRL_PURSUIT_MAP_USER 3      /* "user": the obstacle array given to create() */
+
+#define MADRL_PURSUIT_ORDER_REF 0 /* "ref": simultaneous moves, capture after evaders move */
+#define MADRL_PURSUIT_ORDER_MNT 1 /* "mnt": one pursuer per sub-step, capture before evaders move */
+
+#define MADRL_PURSUIT_OBS_VECTOR 0   /* "vector": index c*R*R + x*R + y, then the id if any */
+#define MADRL_PURSUIT_OBS_IMAGE_XY 1 /* "image_xy": shape (R, R, C) indexed [x, y, c] */
+#define MADRL_PURSUIT_OBS_IMAGE_YX 2 /* "image_yx": shape (R, R, C) indexed [y, x, c] */
+
+#define MADRL_PURSUIT_SPAWN_INDEPENDENT 0  /* "independent": any free cell, overlaps allowed */
+#define MADRL_PURSUIT_SPAWN_NON_ADJACENT 1 /* "non_adjacent": not on/next to the same group */
+
+/* Copied at create(); see madrl_fast/envs/pursuit.py for the meaning of every field. */
+typedef struct MadrlPursuitConfig {
+  int32_t num_envs;
+  int32_t num_threads;
+  uint64_t seed;
+  int32_t x_size;
+  int32_t y_size;
+  int32_t n_pursuers;
+  int32_t n_evaders;
+  int32_t obs_range;
+  int32_t n_catch;
+  int32_t max_cycles;
+  int32_t map_kind;
+  int32_t step_order;
+  int32_t obs_layout;
+  int32_t spawn_rule;
+  float tag_reward;
+  float catch_reward;
+  float urgency_reward;
+  float local_ratio;
+  float constraint_window;
+  float obstacle_value;
+  float layer_norm;
+  uint8_t surround;
+  uint8_t include_id;
+  uint8_t freeze_evaders;
+  uint8_t external_evaders;
+  uint8_t surround_border_quirk;
+  uint8_t stale_out_of_map_obs;
+} MadrlPursuitConfig;
+
+typedef struct MadrlPursuitDims {
+  int32_t num_envs;
+  int32_t n_agents; /* pursuers: the controlled agents, A in the row layout */
+  int32_t n_evaders;
+  int32_t obs_dim;  /* floats per row, whatever the layout */
+  int32_t obs_channels;
+  int32_t x_size;
+  int32_t y_size;
+} MadrlPursuitDims;
+
+/* Output buffers of one step, all caller-owned (see the row layout above). */
+typedef struct MadrlPursuitStepOut {
+  float* obs;                    /* [N, obs_dim] */
+  float* final_obs;              /* [N, obs_dim] */
+  float* rewards;                /* [N]  mixed: local_ratio * local + (1 - local_ratio) * mean */
+  uint8_t* terminated;           /* [num_envs] all evaders caught */
+  uint8_t* truncated;            /* [num_envs] max_cycles reached */
+  int32_t* captures;             /* [num_envs] evaders caught this step */
+  float* episode_return;         /* [N] sum of mixed rewards */
+  float* episode_local_return;   /* [N] sum of local rewards */
+  float* episode_global_return;  /* [num_envs] sum of the team-mean local reward */
+  int32_t* episode_length;       /* [num_envs] steps */
+  int32_t* episode_captures;     /* [num_envs] evaders caught in the episode */
+} MadrlPursuitStepOut;
+
+/* State of one env.  Arrays are caller-owned with the sizes given by MadrlPursuitDims:
+ * obstacles[x_size * y_size] (index x * y_size + y, 1 = obstacle), pursuer_xy[n_agents * 2],
+ * evader_xy[n_evaders * 2] (x, y pairs), evader_alive[n_evaders].  `step` counts cycles. */
+typedef struct MadrlPursuitState {
+  int8_t* obstacles;
+  int32_t* pursuer_xy;
+  int32_t* evader_xy;
+  uint8_t* evader_alive;
+  int32_t step;
+} MadrlPursuitState;
+
+typedef struct MadrlPursuit MadrlPursuit;
+
+/* user_map: int8[x_size * y_size] (1 = obstacle), required iff map_kind is USER, else NULL. */
+int32_t madrl_pursuit_create(const MadrlPursuitConfig* config, const int8_t* user_map,
+                             MadrlPursuit** out);
+int32_t madrl_pursuit_dims(const MadrlPursuit* env, MadrlPursuitDims* out);
+/* Resets every env and writes obs.  reseed != 0 re-seeds each env's RNG from (seed, index). */
+int32_t madrl_pursuit_reset(MadrlPursuit* env, int32_t reseed, uint64_t seed, float* obs);
+/* actions: int32[N] in 0..4.  evader_actions: int32[num_envs * n_evaders] in 0..4 when the
+ * config has external_evaders (entries of caught evaders are ignored), else NULL. */
+int32_t madrl_pursuit_step(MadrlPursuit* env, const int32_t* actions,
+                           const int32_t* evader_actions, const MadrlPursuitStepOut* out);
+int32_t madrl_pursuit_get_state(const MadrlPursuit* env, int32_t env_index,
+                                MadrlPursuitState* state);
+/* Replaces env `env_index`'s map, positions and step counter, zeroes its episode statistics and
+ * writes its rows of obs. */
+int32_t madrl_pursuit_set_state(MadrlPursuit* env, int32_t env_index,
+                                const MadrlPursuitState* state, float* obs);
+/* Safe on NULL; the handle is invalid afterwards. */
+void madrl_pursuit_destroy(MadrlPursuit* env);
+// END_CDEF
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif  // MADRL_H_

@@ -1,0 +1,1 @@
+"""Vectorised environments over the native kernels, and the PettingZoo adapter."""

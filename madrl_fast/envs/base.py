@@ -1,0 +1,136 @@
+"""The vectorised environment contract shared by every task (DESIGN section 4).
+
+A ``VecEnv`` steps ``num_envs`` copies of one task, each with ``num_agents`` agents, in one native
+call.  Arrays returned by ``reset`` and ``step`` (and those inside ``info``) are views of the env's
+own buffers: they stay valid until the next call on the env, so learners copy what they keep.
+
+Autoreset is same-step: when env ``e``'s episode ends, ``terminated[e]`` or ``truncated[e]`` is
+set, ``info["final_obs"][e]`` holds the episode's last observation, ``info["episode"]`` holds its
+statistics, and ``obs[e]`` is already the first observation of the next episode.  The boolean
+masks ``info["_final_obs"]`` and ``info["_episode"]`` say which envs ended.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+
+class ClosedEnvError(RuntimeError):
+    """Raised when an env is used after ``close()``."""
+
+
+def apply_overrides(config: Any, overrides: dict[str, Any], what: str) -> Any:
+    """Returns a copy of a config dataclass with ``overrides`` applied, naming unknown keys."""
+    names = {f.name for f in dataclasses.fields(config)}
+    unknown = sorted(set(overrides) - names)
+    if unknown:
+        raise TypeError(f"unknown {what} option(s) {unknown}; valid options: {sorted(names)}")
+    return dataclasses.replace(config, **overrides)
+
+
+def check_seed(seed: Any) -> int | None:
+    if seed is None:
+        return None
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= seed < 2**64:
+        raise ValueError(f"seed must be None or an integer in [0, 2**64), got {seed!r}")
+    return int(seed)
+
+
+class VecEnv:
+    """Base class: buffer ownership, the closed-state guard, and the Gymnasium-style API."""
+
+    metadata: dict[str, Any] = {
+        "autoreset_mode": AutoresetMode.SAME_STEP,
+        "render_modes": ["rgb_array"],
+    }
+    num_envs: int
+    num_agents: int
+    single_observation_space: gym.Space
+    single_action_space: gym.Space
+
+    def __init__(self) -> None:
+        self._closed = False
+
+    # -- subclass hooks ------------------------------------------------------------------------
+    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+        raise NotImplementedError
+
+    def _step(self, actions: np.ndarray) -> tuple:
+        raise NotImplementedError
+
+    def _render(self, index: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def _close(self) -> None:
+        raise NotImplementedError
+
+    # -- public API ----------------------------------------------------------------------------
+    def reset(
+        self, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Resets every env; with ``seed``, env ``e`` is re-seeded from ``(seed, e)``."""
+        self._check_open()
+        if options:
+            raise ValueError(f"options are not supported, got {options!r}")
+        return self._reset(check_seed(seed))
+
+    def step(self, actions: np.ndarray) -> tuple:
+        """Steps every env: returns ``(obs, rewards, terminated, truncated, info)``."""
+        self._check_open()
+        return self._step(actions)
+
+    def render(self, index: int = 0) -> np.ndarray:
+        """RGB frame (H, W, 3) uint8 of env ``index``."""
+        self._check_open()
+        self.check_index(index)
+        return self._render(int(index))
+
+    def close(self) -> None:
+        """Frees the native handle; idempotent."""
+        if not self._closed:
+            self._closed = True
+            self._close()
+
+    def __enter__(self) -> VecEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not getattr(self, "_closed", True):
+            self.close()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    # -- helpers for subclasses ----------------------------------------------------------------
+    def _check_open(self) -> None:
+        if self._closed:
+            raise ClosedEnvError(f"{type(self).__name__} is closed")
+
+    def check_index(self, index: Any) -> None:
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)):
+            raise TypeError(f"index must be an integer, got {type(index).__name__}")
+        if not 0 <= index < self.num_envs:
+            raise IndexError(f"index must be in [0, {self.num_envs}), got {index}")
+
+    def _discrete_actions(self, actions: Any, out: np.ndarray, n: int) -> np.ndarray:
+        """Validates a (num_envs, num_agents) integer action batch and copies it into ``out``."""
+        actions = np.asarray(actions)
+        expected = (self.num_envs, self.num_agents)
+        if actions.shape != expected:
+            raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
+        if actions.dtype.kind not in "iu":
+            raise TypeError(f"actions must be an integer array, got dtype {actions.dtype}")
+        if actions.size and (actions.min() < 0 or actions.max() >= n):
+            raise ValueError(f"actions must be in [0, {n - 1}], got values in "
+                             f"[{actions.min()}, {actions.max()}]")
+        np.copyto(out, actions, casting="unsafe")
+        return out

@@ -1,0 +1,479 @@
+"""Pursuit: pursuers on a grid cooperate to surround randomly moving evaders (spec section 1).
+
+``make("pursuit", num_envs=..., preset="paper" | "pettingzoo", **options)`` builds a
+:class:`PursuitEnv`.  Every option is a field of :class:`PursuitConfig`; a preset only changes
+defaults.
+
+Actions (``Discrete(5)`` per pursuer): 0 = left (-x), 1 = right (+x), 2 = up (+y), 3 = down (-y),
+4 = stay.  A move off the map or into an obstacle leaves the agent in place; agents never block
+each other.
+
+Observation of pursuer ``i``: the ``obs_range``-wide square window centred on it, three channels:
+
+=====  =======================================  ==========================  ==================
+ ch    meaning                                   ``paper``                   ``pettingzoo``
+=====  =======================================  ==========================  ==================
+ 0     obstacle, or cell outside the map         0.1 (``obstacle_value``)    1.0
+ 1     pursuers on the cell (incl. itself)       count / 10 (``layer_norm``)  count
+ 2     evaders on the cell                       count / 10                  count
+ 3     agent index ``i / n`` (image + id only)   at the centre cell          (off)
+=====  =======================================  ==========================  ==================
+
+Layouts (``obs_layout``): ``"vector"`` (paper) -- length ``3R² (+1)``, index ``c·R² + x·R + y``,
+then ``i / n`` when ``include_id``; ``"image_xy"`` -- ``(R, R, C)`` indexed ``[x, y, c]``;
+``"image_yx"`` (pettingzoo) -- ``(R, R, C)`` indexed ``[y, x, c]``.
+
+Rewards per pursuer (local): ``tag_reward`` per evader on the 4 neighbour cells (clamped at the
+border), ``catch_reward`` for taking part in a capture, ``urgency_reward`` every step; the
+returned reward is ``local_ratio · local + (1 − local_ratio) · mean(local)``.  ``step_order="ref"``
+computes the tag reward before moving and captures after the evaders move; ``"mnt"`` replays the
+maintained version's sequential cycle (tag reward summed over the ``n`` sub-steps divided by
+``n``, capture before the evaders move).  The episode terminates when every evader is caught and
+truncates after ``max_cycles`` steps.
+
+Quirks and how they are handled (spec section 7):
+
+* surround rule skipping obstacles at x = 0 or y = 0: ``surround_border_quirk`` (pettingzoo preset
+  on, paper preset off);
+* REF stale out-of-map observation cells: ``stale_out_of_map_obs`` (off in both presets);
+* REF tag-before-move and capture-after-evader-move timing: ``step_order="ref"``;
+* MNT spawn rule: ``spawn_rule="non_adjacent"``; REF id feature: ``include_id``;
+* REF heuristic window centre of R/2: ``heuristics.PursuitHeuristic(ref_centre_quirk=True)``;
+* not reproduced: REF's unseeded randomness (every draw here comes from the env's seeded RNG),
+  REF's observation-space objects changing shape after reset, and the REF-only curriculum hooks
+  and ``random_opponents``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from madrl_fast import _native
+from madrl_fast._native import ffi, lib
+from madrl_fast.envs import render
+from madrl_fast.envs.base import VecEnv, apply_overrides
+
+NUM_ACTIONS = 5
+MAP_KINDS = {
+    "rectangle": lib.MADRL_PURSUIT_MAP_RECTANGLE,
+    "complex": lib.MADRL_PURSUIT_MAP_COMPLEX,
+    "random": lib.MADRL_PURSUIT_MAP_RANDOM,
+    "user": lib.MADRL_PURSUIT_MAP_USER,
+}
+STEP_ORDERS = {"ref": lib.MADRL_PURSUIT_ORDER_REF, "mnt": lib.MADRL_PURSUIT_ORDER_MNT}
+OBS_LAYOUTS = {
+    "vector": lib.MADRL_PURSUIT_OBS_VECTOR,
+    "image_xy": lib.MADRL_PURSUIT_OBS_IMAGE_XY,
+    "image_yx": lib.MADRL_PURSUIT_OBS_IMAGE_YX,
+}
+SPAWN_RULES = {
+    "independent": lib.MADRL_PURSUIT_SPAWN_INDEPENDENT,
+    "non_adjacent": lib.MADRL_PURSUIT_SPAWN_NON_ADJACENT,
+}
+_ENUMS = {
+    "map_kind": MAP_KINDS,
+    "step_order": STEP_ORDERS,
+    "obs_layout": OBS_LAYOUTS,
+    "spawn_rule": SPAWN_RULES,
+}
+
+
+@dataclass(frozen=True)
+class PursuitConfig:
+    """Pursuit options; the defaults are the ``paper`` preset (the paper's experiment)."""
+
+    x_size: int = 16
+    """Map width in cells."""
+    y_size: int = 16
+    """Map height in cells."""
+    n_pursuers: int = 8
+    """Controlled agents."""
+    n_evaders: int = 30
+    """Evaders (random walkers unless frozen or external)."""
+    obs_range: int = 7
+    """Side of the square observation window; odd."""
+    n_catch: int = 2
+    """Pursuers needed on an evader's cell to catch it when ``surround`` is False."""
+    max_cycles: int = 500
+    """Steps before truncation."""
+    map_kind: str = "rectangle"
+    """"rectangle", "complex", "random" (multi-scale, redrawn every reset) or "user"."""
+    step_order: str = "ref"
+    """"ref" (simultaneous, paper) or "mnt" (PettingZoo's sequential cycle)."""
+    obs_layout: str = "vector"
+    """"vector", "image_xy" ([x, y, c]) or "image_yx" ([y, x, c], PettingZoo)."""
+    spawn_rule: str = "independent"
+    """"independent" (paper) or "non_adjacent" (PettingZoo: not on/next to the same group)."""
+    tag_reward: float = 0.01
+    """Reward per evader on a neighbour cell, every step."""
+    catch_reward: float = 5.0
+    """Reward to each pursuer taking part in a capture."""
+    urgency_reward: float = 0.0
+    """Added to every pursuer every step."""
+    local_ratio: float = 1.0
+    """1 = local rewards, 0 = every pursuer gets the team mean."""
+    constraint_window: float = 1.0
+    """Relative side of the random window agents spawn in, in (0, 1]."""
+    obstacle_value: float = 0.1
+    """Channel-0 value of obstacle and outside cells."""
+    layer_norm: float = 10.0
+    """Agent counts are divided by this in the observation."""
+    surround: bool = True
+    """Capture by surrounding (True) or by ``n_catch`` pursuers on the cell (False)."""
+    include_id: bool = True
+    """Add the agent index ``i / n`` to the observation (paper section 5.1)."""
+    freeze_evaders: bool = False
+    """Evaders always stay."""
+    external_evaders: bool = False
+    """Evader actions are passed to ``step(actions, evader_actions)``."""
+    surround_border_quirk: bool = False
+    """Quirk: the surround rule ignores obstacles at x = 0 or y = 0."""
+    stale_out_of_map_obs: bool = False
+    """REF quirk: out-of-map window cells keep stale pursuer/evader counts."""
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        r = self.obs_range
+        if self.obs_layout == "vector":
+            return (3 * r * r + int(self.include_id),)
+        return (r, r, 3 + int(self.include_id))
+
+
+PRESETS: dict[str, PursuitConfig] = {
+    "paper": PursuitConfig(),
+    "pettingzoo": PursuitConfig(
+        step_order="mnt",
+        obs_layout="image_yx",
+        spawn_rule="non_adjacent",
+        include_id=False,
+        obstacle_value=1.0,
+        layer_norm=1.0,
+        urgency_reward=-0.1,
+        local_ratio=0.0,
+        surround_border_quirk=True,
+    ),
+}
+
+
+def _check_int(name: str, value: Any, low: int, high: int = 2**31 - 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+
+
+def _check_float(name: str, value: Any, low: float = -np.inf, high: float = np.inf) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    if not (np.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{name} must be finite and in [{low}, {high}], got {value}")
+
+
+def validate_config(cfg: PursuitConfig) -> None:
+    """Raises TypeError/ValueError naming the first invalid option."""
+    _check_int("x_size", cfg.x_size, 1, 4096)
+    _check_int("y_size", cfg.y_size, 1, 4096)
+    _check_int("n_pursuers", cfg.n_pursuers, 1, 65535)
+    _check_int("n_evaders", cfg.n_evaders, 1, 65535)
+    _check_int("obs_range", cfg.obs_range, 1, 255)
+    if cfg.obs_range % 2 == 0:
+        raise ValueError(f"obs_range must be odd (the window is centred), got {cfg.obs_range}")
+    _check_int("n_catch", cfg.n_catch, 1)
+    if not cfg.surround and cfg.n_catch > cfg.n_pursuers:
+        raise ValueError(
+            f"n_catch ({cfg.n_catch}) must be <= n_pursuers ({cfg.n_pursuers}) when surround "
+            "is False, or no evader can ever be caught"
+        )
+    _check_int("max_cycles", cfg.max_cycles, 1)
+    for name, table in _ENUMS.items():
+        value = getattr(cfg, name)
+        if value not in table:
+            raise ValueError(f"{name} must be one of {sorted(table)}, got {value!r}")
+    for name in ("tag_reward", "catch_reward", "urgency_reward", "obstacle_value"):
+        _check_float(name, getattr(cfg, name))
+    _check_float("local_ratio", cfg.local_ratio, 0.0, 1.0)
+    _check_float("constraint_window", cfg.constraint_window, 0.0, 1.0)
+    if cfg.constraint_window == 0:
+        raise ValueError("constraint_window must be > 0")
+    _check_float("layer_norm", cfg.layer_norm, 0.0)
+    if cfg.layer_norm == 0:
+        raise ValueError("layer_norm must be > 0")
+    for name in ("surround", "include_id", "freeze_evaders", "external_evaders",
+                 "surround_border_quirk", "stale_out_of_map_obs"):
+        if not isinstance(getattr(cfg, name), (bool, np.bool_)):
+            raise TypeError(f"{name} must be a bool, got {getattr(cfg, name)!r}")
+    if cfg.freeze_evaders and cfg.external_evaders:
+        raise ValueError("freeze_evaders and external_evaders cannot both be set")
+
+
+def resolve_config(
+    preset: str = "paper", obstacle_map: Any = None, **options: Any
+) -> tuple[PursuitConfig, np.ndarray | None]:
+    """Preset + options -> validated config, plus the user map as int8 (x_size, y_size)."""
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    if "shared_reward" in options:  # PettingZoo's name for local_ratio in {0, 1}
+        shared = options.pop("shared_reward")
+        if not isinstance(shared, (bool, np.bool_)):
+            raise TypeError(f"shared_reward must be a bool, got {shared!r}")
+        if "local_ratio" in options:
+            raise ValueError("give either shared_reward or local_ratio, not both")
+        options["local_ratio"] = 0.0 if shared else 1.0
+    user_map = None
+    if obstacle_map is not None:
+        user_map = np.asarray(obstacle_map)
+        if user_map.ndim != 2:
+            raise ValueError(f"obstacle_map must be 2-D (x_size, y_size), got {user_map.shape}")
+        if user_map.dtype.kind not in "biu" or not np.isin(user_map, (0, 1)).all():
+            raise ValueError("obstacle_map must hold only 0 (free) and 1 (obstacle)")
+        if options.setdefault("map_kind", "user") != "user":
+            raise ValueError("obstacle_map requires map_kind='user'")
+        options.setdefault("x_size", user_map.shape[0])
+        options.setdefault("y_size", user_map.shape[1])
+        user_map = np.ascontiguousarray(user_map, dtype=np.int8)
+    cfg = apply_overrides(PRESETS[preset], options, "pursuit")
+    validate_config(cfg)
+    if cfg.map_kind == "user":
+        if user_map is None:
+            raise ValueError("map_kind='user' requires obstacle_map")
+        if user_map.shape != (cfg.x_size, cfg.y_size):
+            raise ValueError(
+                f"obstacle_map has shape {user_map.shape}, expected (x_size, y_size) = "
+                f"{(cfg.x_size, cfg.y_size)}"
+            )
+    return cfg, user_map
+
+
+def to_struct(cfg: PursuitConfig, num_envs: int, num_threads: int, seed: int):
+    """The C config struct for a validated config (field for field, enums as integers)."""
+    c = ffi.new("MadrlPursuitConfig *")
+    c.num_envs, c.num_threads, c.seed = num_envs, num_threads, seed
+    for field in dataclasses.fields(cfg):
+        value = getattr(cfg, field.name)
+        setattr(c, field.name, _ENUMS[field.name][value] if field.name in _ENUMS else value)
+    return c
+
+
+@dataclass
+class PursuitState:
+    """One env's state: map (x_size, y_size) 1 = obstacle, positions (x, y), cycle counter."""
+
+    obstacles: np.ndarray
+    pursuer_xy: np.ndarray
+    evader_xy: np.ndarray
+    evader_alive: np.ndarray
+    step: int = 0
+
+
+class PursuitEnv(VecEnv):
+    """``num_envs`` Pursuit envs stepped in one native call; see the module docstring."""
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        seed: int = 0,
+        num_threads: int = 1,
+        preset: str = "paper",
+        obstacle_map: Any = None,
+        **options: Any,
+    ) -> None:
+        super().__init__()
+        self._closed = True  # until the handle exists
+        _check_int("num_envs", num_envs, 1, 2**20)
+        _check_int("num_threads", num_threads, 1, 256)
+        _check_int("seed", seed, 0, 2**64 - 1)
+        self.config, user_map = resolve_config(preset, obstacle_map, **options)
+        self.preset = preset
+        cfg = self.config
+        self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
+        self._struct = to_struct(cfg, num_envs, num_threads, seed)
+        handle = ffi.new("MadrlPursuit **")
+        map_ptr = _native.pointer(user_map) if user_map is not None else ffi.NULL
+        _native.check(lib.madrl_pursuit_create(self._struct, map_ptr, handle))
+        self._handle = handle[0]
+        self._closed = False
+
+        high = max(max(cfg.n_pursuers, cfg.n_evaders) / cfg.layer_norm, cfg.obstacle_value, 1.0)
+        self.obs_shape = cfg.obs_shape
+        self.single_observation_space = gym.spaces.Box(0.0, high, self.obs_shape, np.float32)
+        self.single_action_space = gym.spaces.Discrete(NUM_ACTIONS)
+        self._allocate()
+
+    def _allocate(self) -> None:
+        n, a = self.num_envs, self.num_agents
+        self._obs = np.zeros((n, a, *self.obs_shape), np.float32)
+        self._final_obs = np.zeros_like(self._obs)
+        self._rewards = np.zeros((n, a), np.float32)
+        self._terminated = np.zeros(n, np.uint8)
+        self._truncated = np.zeros(n, np.uint8)
+        self._done = np.zeros(n, bool)
+        self._captures = np.zeros(n, np.int32)
+        self._ep_return = np.zeros((n, a), np.float32)
+        self._ep_local = np.zeros((n, a), np.float32)
+        self._ep_global = np.zeros(n, np.float32)
+        self._ep_length = np.zeros(n, np.int32)
+        self._ep_captures = np.zeros(n, np.int32)
+        self._actions = np.zeros((n, a), np.int32)
+        self._evader_actions = np.zeros((n, self.config.n_evaders), np.int32)
+        # cdata cached once: stepping never re-wraps a buffer.
+        self._obs_ptr = _native.pointer(self._obs)
+        self._actions_ptr = _native.pointer(self._actions)
+        self._evader_ptr = _native.pointer(self._evader_actions)
+        # The struct's fields are raw pointers: keep the owning cdata alive beside it.
+        out = ffi.new("MadrlPursuitStepOut *")
+        out.obs = self._obs_ptr
+        self._out_buffers = []
+        for field, array in (
+            ("final_obs", self._final_obs), ("rewards", self._rewards),
+            ("terminated", self._terminated), ("truncated", self._truncated),
+            ("captures", self._captures), ("episode_return", self._ep_return),
+            ("episode_local_return", self._ep_local), ("episode_global_return", self._ep_global),
+            ("episode_length", self._ep_length), ("episode_captures", self._ep_captures),
+        ):
+            self._out_buffers.append(_native.pointer(array))
+            setattr(out, field, self._out_buffers[-1])
+        self._out = out
+        self._episode = {
+            "return": self._ep_return,
+            "local_return": self._ep_local,
+            "global_return": self._ep_global,
+            "length": self._ep_length,
+            "captures": self._ep_captures,
+        }
+
+    # -- VecEnv hooks ------------------------------------------------------------------------
+    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+        _native.check(lib.madrl_pursuit_reset(
+            self._handle, int(seed is not None), seed or 0, self._obs_ptr))
+        return self._obs, {}
+
+    def step(self, actions: Any, evader_actions: Any = None) -> tuple:
+        """Steps every env.
+
+        ``actions``: integers ``(num_envs, n_pursuers)`` in [0, 4].  ``evader_actions``:
+        integers ``(num_envs, n_evaders)`` in [0, 4], required iff ``external_evaders``.
+        Returns ``(obs, rewards, terminated, truncated, info)`` as views (see ``VecEnv``).
+        """
+        self._check_open()
+        self._discrete_actions(actions, self._actions, NUM_ACTIONS)
+        evader_ptr = ffi.NULL
+        if self.config.external_evaders:
+            if evader_actions is None:
+                raise ValueError("evader_actions is required when external_evaders is set")
+            self._check_evader_actions(evader_actions)
+            evader_ptr = self._evader_ptr
+        elif evader_actions is not None:
+            raise ValueError("evader_actions is only accepted when external_evaders is set")
+        _native.check(lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr,
+                                             self._out))
+        terminated = self._terminated.view(bool)
+        truncated = self._truncated.view(bool)
+        np.logical_or(terminated, truncated, out=self._done)
+        info = {
+            "final_obs": self._final_obs,
+            "_final_obs": self._done,
+            "episode": self._episode,
+            "_episode": self._done,
+            "captures": self._captures,
+        }
+        return self._obs, self._rewards, terminated, truncated, info
+
+    def _check_evader_actions(self, evader_actions: Any) -> None:
+        ev = np.asarray(evader_actions)
+        expected = self._evader_actions.shape
+        if ev.shape != expected:
+            raise ValueError(f"evader_actions must have shape {expected}, got {ev.shape}")
+        if ev.dtype.kind not in "iu":
+            raise TypeError(f"evader_actions must be an integer array, got dtype {ev.dtype}")
+        if ev.size and (ev.min() < 0 or ev.max() >= NUM_ACTIONS):
+            raise ValueError(f"evader_actions must be in [0, {NUM_ACTIONS - 1}]")
+        np.copyto(self._evader_actions, ev, casting="unsafe")
+
+    def _render(self, index: int) -> np.ndarray:
+        s = self.get_state(index)
+        return render.pursuit_frame(
+            s.obstacles, s.pursuer_xy, s.evader_xy[s.evader_alive], self.config.obs_range)
+
+    def _close(self) -> None:
+        lib.madrl_pursuit_destroy(self._handle)
+        self._handle = ffi.NULL
+
+    # -- state access --------------------------------------------------------------------------
+    def get_state(self, index: int = 0) -> PursuitState:
+        """A copy of env ``index``'s map, positions, evader flags and cycle counter."""
+        self._check_open()
+        self.check_index(index)
+        cfg = self.config
+        s = PursuitState(
+            obstacles=np.zeros((cfg.x_size, cfg.y_size), np.int8),
+            pursuer_xy=np.zeros((cfg.n_pursuers, 2), np.int32),
+            evader_xy=np.zeros((cfg.n_evaders, 2), np.int32),
+            evader_alive=np.zeros(cfg.n_evaders, np.uint8),
+        )
+        c, keep = self._state_struct(s)
+        _native.check(lib.madrl_pursuit_get_state(self._handle, int(index), c))
+        s.step = int(c.step)
+        s.evader_alive = s.evader_alive.astype(bool)
+        del keep
+        return s
+
+    def set_state(self, index: int, state: PursuitState) -> np.ndarray:
+        """Replaces env ``index``'s state (episode statistics restart); returns its new obs."""
+        self._check_open()
+        self.check_index(index)
+        cfg = self.config
+        arrays = {}
+        for name, shape, dtype in (
+            ("obstacles", (cfg.x_size, cfg.y_size), np.int8),
+            ("pursuer_xy", (cfg.n_pursuers, 2), np.int32),
+            ("evader_xy", (cfg.n_evaders, 2), np.int32),
+            ("evader_alive", (cfg.n_evaders,), np.uint8),
+        ):
+            value = np.asarray(getattr(state, name))
+            if value.shape != shape:
+                raise ValueError(f"state.{name} must have shape {shape}, got {value.shape}")
+            if value.dtype.kind not in "biu":
+                raise TypeError(f"state.{name} must be integer or bool, got {value.dtype}")
+            arrays[name] = np.ascontiguousarray(value, dtype=dtype)
+        _check_int("state.step", state.step, 0)
+        s = PursuitState(step=int(state.step), **arrays)
+        c, keep = self._state_struct(s)
+        _native.check(lib.madrl_pursuit_set_state(self._handle, int(index), c, self._obs_ptr))
+        del keep
+        return self._obs[index]
+
+    @staticmethod
+    def _state_struct(s: PursuitState):
+        keep = [_native.pointer(s.obstacles), _native.pointer(s.pursuer_xy),
+                _native.pointer(s.evader_xy), _native.pointer(s.evader_alive)]
+        c = ffi.new("MadrlPursuitState *")
+        c.obstacles, c.pursuer_xy, c.evader_xy, c.evader_alive = keep
+        c.step = s.step
+        return c, keep
+
+    def state(self, index: int = 0) -> np.ndarray:
+        """Whole-map image of env ``index`` with the observation's three channels.
+
+        Indexed ``[y, x, c]`` for the ``image_yx`` layout (PettingZoo's ``state()``), else
+        ``[x, y, c]``.
+        """
+        s = self.get_state(index)
+        cfg = self.config
+        img = np.zeros((cfg.x_size, cfg.y_size, 3), np.float32)
+        img[..., 0] = s.obstacles * np.float32(cfg.obstacle_value)
+        np.add.at(img[..., 1], (s.pursuer_xy[:, 0], s.pursuer_xy[:, 1]), 1.0)
+        alive = s.evader_xy[s.evader_alive]
+        np.add.at(img[..., 2], (alive[:, 0], alive[:, 1]), 1.0)
+        img[..., 1:] = (img[..., 1:].astype(np.float64) / cfg.layer_norm).astype(np.float32)
+        return img.transpose(1, 0, 2).copy() if cfg.obs_layout == "image_yx" else img
+
+    def state_space(self) -> gym.spaces.Box:
+        cfg = self.config
+        shape = (cfg.y_size, cfg.x_size, 3) if cfg.obs_layout == "image_yx" else (
+            cfg.x_size, cfg.y_size, 3)
+        return gym.spaces.Box(0.0, self.single_observation_space.high.max(), shape, np.float32)
