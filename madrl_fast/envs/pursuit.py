@@ -273,6 +273,8 @@ class PursuitState:
 class PursuitEnv(VecEnv):
     """``num_envs`` Pursuit envs stepped in one native call; see the module docstring."""
 
+    agent_prefix = "pursuer"  # PettingZoo agent names: pursuer_0, pursuer_1, ...
+
     def __init__(
         self,
         num_envs: int = 1,
