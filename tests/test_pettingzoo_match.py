@@ -127,22 +127,32 @@ def resolve(options: dict) -> dict:
 # -- policies ----------------------------------------------------------------------------------
 
 
-def chase_actions(rng, pursuer_xy, evader_xy, eps: float = 0.3) -> np.ndarray:
-    """Mostly greedy chasing of the nearest evader (so captures happen), partly random."""
+def chase_actions(rng, pursuer_xy, evader_xy, obstacles, surround: bool, eps: float = 0.25):
+    """Mostly greedy chasing (so that captures happen), partly random.
+
+    Surround rule: head for the nearest free neighbour cell of an evader and wait there; stack
+    rule: head for the nearest evader's cell and wait on it."""
     actions = rng.integers(0, 5, len(pursuer_xy))
     if len(evader_xy) == 0:
         return actions
+    xs, ys = obstacles.shape
+    if surround:
+        cells = (evader_xy[:, None, :] + DELTAS[None, :4]).reshape(-1, 2)
+        inside = (cells >= 0).all(axis=1) & (cells[:, 0] < xs) & (cells[:, 1] < ys)
+        cells = cells[inside]
+        cells = np.unique(cells[obstacles[cells[:, 0], cells[:, 1]] == 0], axis=0)
+    else:
+        cells = evader_xy
     for i, p in enumerate(pursuer_xy):
         if rng.random() < eps:
             continue
-        d = np.abs(evader_xy - p).sum(axis=1)
-        target = evader_xy[rng.choice(np.flatnonzero(d == d.min()))]
-        dist = (np.abs(target + DELTAS[:4, None] - p).sum(axis=-1)).min(axis=1)
-        # Moves that bring the pursuer closer to the target (or onto it: stack rule).
+        others = np.delete(pursuer_xy, i, axis=0)
+        taken = (cells[:, None, :] == others[None]).all(axis=-1).any(axis=1)
+        free = cells[~taken] if surround and (~taken).any() else cells
+        d = np.abs(free - p).sum(axis=1)
+        target = free[rng.choice(np.flatnonzero(d == d.min()))]
         after = np.abs(p + DELTAS - target).sum(axis=1)
-        best = np.flatnonzero(after == after.min())
-        del dist
-        actions[i] = rng.choice(best)
+        actions[i] = rng.choice(np.flatnonzero(after == after.min()))
     return actions
 
 
@@ -185,7 +195,8 @@ def run_episode(options: dict, seed: int, stats: dict) -> None:
         where = f"seed {seed} step {t}"
         before_ids = np.flatnonzero(~np.asarray(base.evaders_gone, bool))
         before_xy = pz_positions(base.evader_layer)
-        actions = chase_actions(rng, pz_positions(base.pursuer_layer), before_xy)
+        actions = chase_actions(rng, pz_positions(base.pursuer_layer), before_xy, obstacles,
+                                options.get("surround", True))
         pz_obs, pz_rew, pz_term, pz_trunc, _ = par.step(
             {a: int(actions[i]) for i, a in enumerate(agents)})
         ev = evader_actions(before_ids, before_xy, base)
@@ -220,4 +231,5 @@ def test_matches_pettingzoo_step_for_step(case):
     for seed in SEEDS:
         run_episode(CASES[case], seed, stats)
     # The chasing policy must actually exercise captures (the catch reward and capture timing).
+    print(case, stats)
     assert stats["captures"] > 0, stats

@@ -56,8 +56,9 @@ class ParallelAdapter(ParallelEnv):
         render_modes = list(cls.metadata.get("render_modes", []))
         # Checked before the native env exists, so a bad call leaks nothing.
         if render_mode is not None and render_mode not in render_modes:
-            raise ValueError(f"render_mode must be None or one of {render_modes}, got "
-                             f"{render_mode!r}")
+            raise ValueError(
+                f"render_mode must be None or one of {render_modes}, got {render_mode!r}"
+            )
         if "num_envs" in kwargs:
             raise TypeError("num_envs is fixed to 1 for the PettingZoo adapter")
         kwargs.setdefault("preset", "pettingzoo")
@@ -102,8 +103,10 @@ class ParallelAdapter(ParallelEnv):
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
         """Steps every agent; returns ``(obs, rewards, terminations, truncations, infos)``."""
         if not self.agents:
-            raise RuntimeError("step() needs live agents: the episode is over (or reset() was "
-                               "never called); call reset() to start one")
+            raise RuntimeError(
+                "step() needs live agents: the episode is over (or reset() was "
+                "never called); call reset() to start one"
+            )
         obs, rewards, terminated, truncated, info = self.vec_env.step(self._action_batch(actions))
         term, trunc = bool(terminated[0]), bool(truncated[0])
         agents = self.possible_agents
@@ -146,20 +149,24 @@ class ParallelAdapter(ParallelEnv):
             raise TypeError(f"actions must be a dict agent -> action, got {type(actions).__name__}")
         unknown = [agent for agent in actions if agent not in self.action_spaces]
         if unknown:
-            raise ValueError(f"actions given for unknown agents {unknown}; agents are "
-                             f"{self.possible_agents}")
+            raise ValueError(
+                f"actions given for unknown agents {unknown}; agents are {self.possible_agents}"
+            )
         shape = self.vec_env.single_action_space.shape
         rows = []
         for agent in self.possible_agents:
             action = actions.get(agent)
             if action is None:
                 if self._noop is None:
-                    raise ValueError(f"no action for {agent!r}, and {self.env_id} has no no-op "
-                                     "action to substitute")
+                    raise ValueError(
+                        f"no action for {agent!r}, and {self.env_id} has no no-op "
+                        "action to substitute"
+                    )
                 action = self._noop
             if np.shape(action) != shape:
-                raise ValueError(f"action for {agent!r} must have shape {shape}, got "
-                                 f"{np.shape(action)}")
+                raise ValueError(
+                    f"action for {agent!r} must have shape {shape}, got {np.shape(action)}"
+                )
             rows.append(action)
         # No preallocated typed buffer: assigning 2.7 into an int array would truncate silently.
         return np.asarray(rows)[None]
@@ -182,7 +189,7 @@ class PettingZooModule:
 
 
 def pettingzoo_module(env_id: str, **defaults: Any) -> PettingZooModule:
-    """Module-like object for ``env_id``: ``pettingzoo.test.max_cycles_test(pettingzoo_module(...))``."""
+    """Module-like object for ``env_id``, e.g. for ``pettingzoo.test.max_cycles_test(mod)``."""
     return PettingZooModule(env_id, **defaults)
 
 

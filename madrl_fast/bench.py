@@ -1,0 +1,575 @@
+"""The project's benchmark: throughput of the batched envs, and how they compare to PettingZoo.
+
+Speed targets are shown by this script, never asserted by timed tests.  Usage::
+
+    python -m madrl_fast.bench pursuit                      # sweep --num-envs x --num-threads
+    python -m madrl_fast.bench pursuit --vs-pettingzoo      # + PettingZoo's pursuit_v5, ratios
+    python -m madrl_fast.bench pursuit --large --memory     # + paper's large task, RSS growth
+    python -m madrl_fast.bench pursuit --quick --json out.json   # CI-sized run, results as JSON
+
+Measurements (all actions are pre-drawn before timing; warm-up steps are not timed):
+
+* sweep: agent-steps/s = env steps x num_envs x n_agents / seconds, per (num_envs, num_threads);
+* ``--vs-pettingzoo``: PettingZoo's ``parallel_env`` on the same configuration, and the ratio of
+  ours (one thread; num_envs = 1 and the best single-thread num_envs) over it;
+* ``--large``: the paper's large variant, ms per env step on one thread (and PettingZoo's, for a
+  handful of steps, with ``--vs-pettingzoo``);
+* ``--memory``: resident set size before and after ~one million env steps.
+
+A new task is one entry in :data:`TASKS`: how to build it, its default and large configs, and
+optionally how to build its PettingZoo counterpart.  ``run(argv)`` returns every result as a dict.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import gc
+import itertools
+import json
+import os
+import platform
+import resource
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+import madrl_fast
+
+POOL_BYTES = 16 * 2**20  # the pre-drawn action batches stay below this...
+POOL_BATCHES = 256  # ...and below this many; timing loops cycle through them
+
+
+@dataclass(frozen=True)
+class Task:
+    """One benchmarked task.
+
+    ``make(num_envs=, num_threads=, seed=, preset=, **config)`` builds our vectorised env;
+    ``pettingzoo(env.config)`` returns ``(ParallelEnv, kwargs it was built with)`` for the same
+    configuration, or raises ImportError when PettingZoo's extra for it is missing.
+    """
+
+    make: Callable[..., Any]
+    default_config: dict[str, Any]
+    presets: tuple[str, ...]
+    large_config: dict[str, Any] | None = None
+    pettingzoo: Callable[[Any], tuple[Any, dict[str, Any]]] | None = None
+
+
+def _make(env_id: str) -> Callable[..., Any]:
+    def make(**kwargs: Any) -> Any:
+        return madrl_fast.make(env_id, **kwargs)
+
+    return make
+
+
+def _pursuit_pettingzoo(cfg: Any) -> tuple[Any, dict[str, Any]]:
+    try:
+        from pettingzoo.sisl import pursuit_v5
+    except (ImportError, gym.error.Error) as exc:  # sisl raises DependencyNotInstalled
+        raise ImportError(f"pettingzoo.sisl.pursuit_v5 is not importable ({exc})") from exc
+    if cfg.map_kind != "rectangle":
+        raise ValueError(f"PettingZoo's pursuit has no map_kind={cfg.map_kind!r}")
+    kwargs = {
+        name: getattr(cfg, name)
+        for name in (
+            "x_size",
+            "y_size",
+            "n_pursuers",
+            "n_evaders",
+            "obs_range",
+            "n_catch",
+            "surround",
+            "max_cycles",
+            "freeze_evaders",
+            "tag_reward",
+            "catch_reward",
+            "urgency_reward",
+            "constraint_window",
+        )
+    }
+    kwargs["shared_reward"] = cfg.local_ratio < 0.5  # PettingZoo only has local_ratio 0 or 1
+    return pursuit_v5.parallel_env(render_mode=None, **kwargs), kwargs
+
+
+TASKS: dict[str, Task] = {
+    "pursuit": Task(
+        make=_make("pursuit"),
+        default_config=dict(x_size=16, y_size=16, n_pursuers=8, n_evaders=30, obs_range=7),
+        presets=("paper", "pettingzoo"),
+        large_config=dict(
+            x_size=128,
+            y_size=128,
+            n_pursuers=200,
+            n_evaders=200,
+            obs_range=21,
+            surround=False,
+            n_catch=16,
+        ),
+        pettingzoo=_pursuit_pettingzoo,
+    ),
+}
+
+
+# -- helpers ---------------------------------------------------------------------------------
+def draw_actions(space: gym.Space, shape: tuple[int, ...], rng: np.random.Generator) -> np.ndarray:
+    """Uniform random actions of ``space`` with leading ``shape`` (Discrete as int32)."""
+    if isinstance(space, gym.spaces.Discrete):
+        return rng.integers(space.start, space.start + space.n, shape, dtype=np.int32)
+    if isinstance(space, gym.spaces.Box):
+        # Unbounded dimensions are drawn from [-1, 1]: any finite action exercises the kernel.
+        low = np.where(np.isfinite(space.low), space.low, -1.0)
+        high = np.where(np.isfinite(space.high), space.high, 1.0)
+        return rng.uniform(low, high, shape + space.shape).astype(space.dtype)
+    raise TypeError(f"cannot draw random actions from {space}")
+
+
+def _pool_size(batch_bytes: int) -> int:
+    return max(1, min(POOL_BATCHES, POOL_BYTES // max(1, batch_bytes)))
+
+
+def _action_pool(env: Any, rng: np.random.Generator) -> list[np.ndarray]:
+    """A bounded pool of (num_envs, n_agents, ...) batches, drawn once."""
+    one = draw_actions(env.single_action_space, (env.num_envs, env.num_agents), rng)
+    pool = draw_actions(
+        env.single_action_space, (_pool_size(one.nbytes), env.num_envs, env.num_agents), rng
+    )
+    return list(pool)  # views made once: indexing inside the timed loop would cost a little
+
+
+def rss_bytes() -> tuple[int, str]:
+    """Current resident set size (Linux /proc), else the peak from getrusage."""
+    try:
+        with open("/proc/self/statm") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE"), "statm"
+    except OSError:
+        return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024, "ru_maxrss"
+
+
+def _config_dict(env: Any) -> dict[str, Any]:
+    cfg = getattr(env, "config", None)
+    return dataclasses.asdict(cfg) if dataclasses.is_dataclass(cfg) else {}
+
+
+def _fmt(x: float) -> str:
+    for scale, suffix in ((1e9, "G"), (1e6, "M"), (1e3, "k")):
+        if abs(x) >= scale:
+            return f"{x / scale:.2f}{suffix}"
+    return f"{x:.1f}"
+
+
+def _print(*lines: str) -> None:
+    for line in lines:
+        print(line, flush=True)  # long runs show progress as they go
+
+
+# -- measurements ----------------------------------------------------------------------------
+def measure(
+    task: Task,
+    preset: str,
+    config: dict[str, Any],
+    num_envs: int,
+    num_threads: int,
+    seconds: float,
+    warmup: int,
+    seed: int,
+) -> dict[str, Any]:
+    """Steps our env for at least ``seconds`` (after ``warmup`` untimed steps)."""
+    with task.make(
+        num_envs=num_envs, num_threads=num_threads, seed=seed, preset=preset, **config
+    ) as env:
+        pool = _action_pool(env, np.random.default_rng(seed))
+        actions = itertools.cycle(pool)
+        env.reset(seed=seed)
+        t0 = time.perf_counter()
+        for _ in range(max(1, warmup)):
+            env.step(next(actions))
+        per_step = (time.perf_counter() - t0) / max(1, warmup)
+        # Read the clock about 50 times per run: rare enough to be free even at 1 env.
+        chunk = int(min(10_000, max(1, seconds / 50 / max(per_step, 1e-9))))
+        steps = 0
+        t0 = time.perf_counter()
+        while True:
+            for a in itertools.islice(actions, chunk):
+                env.step(a)
+            steps += chunk
+            elapsed = time.perf_counter() - t0
+            if elapsed >= seconds:
+                break
+        n_agents = env.num_agents
+    env_steps = steps * num_envs
+    return {
+        "num_envs": num_envs,
+        "num_threads": num_threads,
+        "n_agents": n_agents,
+        "steps": steps,
+        "seconds": elapsed,
+        "env_steps_per_s": env_steps / elapsed,
+        "agent_steps_per_s": env_steps * n_agents / elapsed,
+        "ms_per_step": elapsed / steps * 1e3,
+        "ms_per_env_step": elapsed / env_steps * 1e3,
+    }
+
+
+def measure_pettingzoo(
+    env: Any, seconds: float, warmup: int, seed: int, max_steps: int | None = None
+) -> dict[str, Any]:
+    """Steps a PettingZoo ``ParallelEnv`` for ``seconds`` (or ``max_steps``), resetting when
+    every agent is done; resets are timed, as our autoreset is."""
+    rng = np.random.default_rng(seed)
+    agents = list(env.possible_agents)
+    per_agent = {a: draw_actions(env.action_space(a), (1,), rng) for a in agents}
+    k = _pool_size(sum(x.nbytes for x in per_agent.values()))
+    per_agent = {a: draw_actions(env.action_space(a), (k,), rng) for a in agents}
+    actions = itertools.cycle([{a: per_agent[a][i] for a in agents} for i in range(k)])
+    env.reset(seed=seed)
+    for _ in range(warmup):
+        if not env.agents:
+            env.reset()
+        env.step(next(actions))
+    steps = agent_steps = resets = 0
+    t0 = time.perf_counter()
+    while True:
+        if not env.agents:
+            env.reset()
+            resets += 1
+        agent_steps += len(env.agents)
+        env.step(next(actions))
+        steps += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds or (max_steps is not None and steps >= max_steps):
+            break
+    env.close()
+    return {
+        "steps": steps,
+        "agent_steps": agent_steps,
+        "resets": resets,
+        "seconds": elapsed,
+        "env_steps_per_s": steps / elapsed,
+        "agent_steps_per_s": agent_steps / elapsed,
+        "ms_per_env_step": elapsed / steps * 1e3,
+    }
+
+
+def measure_memory(
+    task: Task,
+    preset: str,
+    config: dict[str, Any],
+    num_envs: int,
+    num_threads: int,
+    steps: int,
+    seed: int,
+    samples: int = 10,
+) -> dict[str, Any]:
+    """RSS before and after ``steps`` batched steps (sampled along the way)."""
+    with task.make(
+        num_envs=num_envs, num_threads=num_threads, seed=seed, preset=preset, **config
+    ) as env:
+        pool = _action_pool(env, np.random.default_rng(seed))
+        actions = itertools.cycle(pool)
+        env.reset(seed=seed)
+        for _ in range(10):  # buffers and lazy allocations are in place before "before"
+            env.step(next(actions))
+        gc.collect()
+        before, source = rss_bytes()
+        every = max(1, steps // samples)
+        trace = []
+        t0 = time.perf_counter()
+        for i in range(1, steps + 1):
+            env.step(next(actions))
+            if i % every == 0:
+                trace.append(rss_bytes()[0])
+        elapsed = time.perf_counter() - t0
+        gc.collect()
+        after = rss_bytes()[0]
+    mib = 2.0**20
+    return {
+        "num_envs": num_envs,
+        "num_threads": num_threads,
+        "steps": steps,
+        "env_steps": steps * num_envs,
+        "seconds": elapsed,
+        "rss_source": source,
+        "rss_before_mib": before / mib,
+        "rss_after_mib": after / mib,
+        "growth_mib": (after - before) / mib,
+        "max_growth_mib": (max([after, *trace]) - before) / mib,
+        "rss_trace_mib": [x / mib for x in trace],
+    }
+
+
+# -- command line ----------------------------------------------------------------------------
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="python -m madrl_fast.bench",
+        description="Benchmark madrl_fast's batched envs (and compare with PettingZoo).",
+    )
+    p.add_argument("task", choices=sorted(TASKS), help="task to benchmark")
+    p.add_argument("--num-envs", type=int, nargs="+", help="sweep sizes (default 1 64 1024)")
+    p.add_argument("--num-threads", type=int, nargs="+", help="sweep threads (default 1 2)")
+    p.add_argument("--preset", default=None, help="env preset (default: the task's first)")
+    p.add_argument("--seconds", type=float, help="minimum timed seconds per config (default 1)")
+    p.add_argument("--warmup", type=int, help="untimed steps before each timing (default 20)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--vs-pettingzoo",
+        action="store_true",
+        help="also time the PettingZoo counterpart and report the ratio",
+    )
+    p.add_argument("--pz-seconds", type=float, help="PettingZoo timing seconds (default 3)")
+    p.add_argument("--large", action="store_true", help="also time the paper's large task")
+    p.add_argument("--large-num-envs", type=int, default=4)
+    p.add_argument(
+        "--pz-large-steps",
+        type=int,
+        help="PettingZoo steps on the large task (default 5; ~1 s each)",
+    )
+    p.add_argument(
+        "--memory",
+        action="store_true",
+        help="RSS growth over ~1M env steps (--memory-num-envs x --memory-steps)",
+    )
+    p.add_argument("--memory-num-envs", type=int)
+    p.add_argument("--memory-steps", type=int)
+    p.add_argument("--json", metavar="PATH", help="write every result to PATH as JSON")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="CI-sized run: tiny durations and few configs (explicit options win)",
+    )
+    return p
+
+
+def _defaults(args: argparse.Namespace, task: Task) -> None:
+    """Fills options left unset, with smaller values under --quick."""
+    quick = args.quick
+    for name, normal, small in (
+        ("num_envs", [1, 64, 1024], [1, 16]),
+        ("num_threads", [1, 2], [1]),
+        ("seconds", 1.0, 0.05),
+        ("warmup", 20, 3),
+        ("pz_seconds", 3.0, 0.3),
+        ("pz_large_steps", 5, 1),
+        ("memory_num_envs", 1024, 64),
+        ("memory_steps", 1000, 100),
+    ):
+        if getattr(args, name) is None:
+            setattr(args, name, small if quick else normal)
+    if args.preset is None:
+        args.preset = task.presets[0]
+
+
+def _check(parser: argparse.ArgumentParser, args: argparse.Namespace, task: Task) -> None:
+    if args.preset not in task.presets:
+        parser.error(
+            f"--preset must be one of {list(task.presets)} for {args.task}, got {args.preset!r}"
+        )
+    for name in ("num_envs", "num_threads"):
+        if min(getattr(args, name)) < 1:
+            parser.error(f"--{name.replace('_', '-')} values must be >= 1")
+    for name in ("large_num_envs", "pz_large_steps", "memory_num_envs", "memory_steps"):
+        if getattr(args, name) < 1:
+            parser.error(f"--{name.replace('_', '-')} must be >= 1")
+    if args.seconds <= 0 or args.pz_seconds <= 0 or args.warmup < 0:
+        parser.error("--seconds and --pz-seconds must be > 0, --warmup >= 0")
+
+
+def _system() -> dict[str, Any]:
+    return {
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "numpy": np.__version__,
+        "madrl_fast": madrl_fast.__version__,
+    }
+
+
+def _sweep_table(rows: Sequence[dict[str, Any]]) -> list[str]:
+    head = (
+        f"{'num_envs':>9} {'threads':>7} {'env-steps/s':>12} {'agent-steps/s':>14} {'ms/step':>9}"
+    )
+    return [head] + [
+        f"{r['num_envs']:>9} {r['num_threads']:>7} {_fmt(r['env_steps_per_s']):>12} "
+        f"{_fmt(r['agent_steps_per_s']):>14} {r['ms_per_step']:>9.4f}"
+        for r in rows
+    ]
+
+
+def _pettingzoo_env(task: Task, config: Any) -> tuple[Any, dict[str, Any]] | str:
+    """The counterpart env and its kwargs, or why there is none."""
+    if task.pettingzoo is None:
+        return "this task has no PettingZoo counterpart"
+    try:
+        return task.pettingzoo(config)
+    except (ImportError, ValueError) as exc:
+        return str(exc)
+
+
+def run(argv: list[str] | None = None) -> dict[str, Any]:
+    """Runs the benchmark for ``argv`` (default ``sys.argv[1:]``) and returns every result."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    task = TASKS[args.task]
+    _defaults(args, task)
+    _check(parser, args, task)
+    preset, seed = args.preset, args.seed
+
+    def ours(config: dict[str, Any], num_envs: int, num_threads: int) -> dict[str, Any]:
+        return measure(task, preset, config, num_envs, num_threads, args.seconds, args.warmup, seed)
+
+    with task.make(num_envs=1, seed=seed, preset=preset, **task.default_config) as probe:
+        resolved, config_dict, n_agents = probe.config, _config_dict(probe), probe.num_agents
+    results: dict[str, Any] = {
+        "task": args.task,
+        "preset": preset,
+        "quick": args.quick,
+        "seed": seed,
+        "system": _system(),
+        "config": config_dict,
+    }
+    _print(
+        f"madrl_fast {madrl_fast.__version__} bench: {args.task} (preset={preset}, "
+        f"{n_agents} agents, {os.cpu_count()} CPUs, >= {args.seconds:g} s per config)",
+        f"config: {task.default_config}",
+        "",
+    )
+
+    # 1. Throughput sweep.
+    sweep = [
+        ours(task.default_config, n, t)
+        for t, n in itertools.product(args.num_threads, args.num_envs)
+    ]
+    results["sweep"] = sweep
+    _print(
+        "throughput (agent-steps/s = env steps x num_envs x n_agents / s)", *_sweep_table(sweep), ""
+    )
+
+    # 2. PettingZoo on the same configuration.
+    if args.vs_pettingzoo:
+        results["pettingzoo"] = _vs_pettingzoo(args, task, resolved, sweep, ours)
+
+    # 3. The paper's large task.
+    if args.large:
+        results["large"] = _large(args, task, ours)
+
+    # 4. Memory stays flat.
+    if args.memory:
+        threads = max(args.num_threads)
+        _print(
+            f"memory: {args.memory_num_envs} envs x {args.memory_steps} steps, "
+            f"{threads} thread(s) ..."
+        )
+        mem = measure_memory(
+            task,
+            preset,
+            task.default_config,
+            args.memory_num_envs,
+            threads,
+            args.memory_steps,
+            seed,
+        )
+        results["memory"] = mem
+        _print(
+            f"  {_fmt(mem['env_steps'])} env steps in {mem['seconds']:.2f} s: RSS "
+            f"{mem['rss_before_mib']:.1f} -> {mem['rss_after_mib']:.1f} MiB "
+            f"(growth {mem['growth_mib']:+.2f} MiB, max {mem['max_growth_mib']:+.2f} MiB, "
+            f"{mem['rss_source']})",
+            "",
+        )
+
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(results, f, indent=2)
+        _print(f"results written to {args.json}")
+    return results
+
+
+def _vs_pettingzoo(
+    args: argparse.Namespace,
+    task: Task,
+    resolved: Any,
+    sweep: list[dict[str, Any]],
+    ours: Callable[..., dict[str, Any]],
+) -> dict[str, Any]:
+    made = _pettingzoo_env(task, resolved)
+    if isinstance(made, str):
+        _print(f"PettingZoo comparison skipped: {made}", "")
+        return {"skipped": made}
+    env, kwargs = made
+    _print(f"PettingZoo parallel_env({kwargs}) for >= {args.pz_seconds:g} s ...")
+    pz = measure_pettingzoo(env, args.pz_seconds, min(args.warmup, 5), args.seed)
+    # Single-thread numbers from the sweep; sizes it did not run on one thread are run now.
+    single = {r["num_envs"]: r for r in sweep if r["num_threads"] == 1}
+    for n in sorted({1, *args.num_envs} - set(single)):
+        single[n] = ours(task.default_config, n, 1)
+    best = max(single.values(), key=lambda r: r["agent_steps_per_s"])
+    ratio = {
+        "best": best["agent_steps_per_s"] / pz["agent_steps_per_s"],
+        "num_envs_1": single[1]["agent_steps_per_s"] / pz["agent_steps_per_s"],
+    }
+    _print(
+        f"  PettingZoo: {_fmt(pz['agent_steps_per_s'])} agent-steps/s "
+        f"({pz['env_steps_per_s']:.1f} env steps/s, {pz['steps']} steps, "
+        f"{pz['resets']} resets)",
+        f"  ours, 1 thread, num_envs=1: {_fmt(single[1]['agent_steps_per_s'])} agent-steps/s"
+        f" -> {ratio['num_envs_1']:,.1f}x",
+        f"  ours, 1 thread, num_envs={best['num_envs']} (best): "
+        f"{_fmt(best['agent_steps_per_s'])} agent-steps/s -> {ratio['best']:,.1f}x",
+        "",
+    )
+    return {"kwargs": kwargs, **pz, "ours_num_envs_1": single[1], "ours_best": best, "ratio": ratio}
+
+
+def _large(
+    args: argparse.Namespace, task: Task, ours: Callable[..., dict[str, Any]]
+) -> dict[str, Any]:
+    if task.large_config is None:
+        _print(f"--large: {args.task} has no large configuration", "")
+        return {"skipped": "no large configuration"}
+    _print(f"large task {task.large_config}: {args.large_num_envs} envs, 1 thread ...")
+    mine = ours(task.large_config, args.large_num_envs, 1)
+    out: dict[str, Any] = {"config": task.large_config, "ours": mine}
+    _print(
+        f"  ours: {mine['ms_per_env_step']:.4f} ms per env step "
+        f"({mine['ms_per_step']:.3f} ms per {args.large_num_envs}-env step, "
+        f"{_fmt(mine['agent_steps_per_s'])} agent-steps/s)"
+    )
+    if args.vs_pettingzoo:
+        with task.make(
+            num_envs=1, seed=args.seed, preset=args.preset, **task.large_config
+        ) as probe:
+            made = _pettingzoo_env(task, probe.config)
+        if isinstance(made, str):
+            _print(f"  PettingZoo skipped: {made}")
+            out["pettingzoo"] = {"skipped": made}
+        else:
+            # ~1 s per step: a handful of steps, one untimed warm-up unless --quick.
+            pz = measure_pettingzoo(
+                made[0],
+                float("inf"),
+                0 if args.quick else 1,
+                args.seed,
+                max_steps=args.pz_large_steps,
+            )
+            out["pettingzoo"] = pz
+            out["ratio"] = pz["ms_per_env_step"] / mine["ms_per_env_step"]
+            _print(
+                f"  PettingZoo: {pz['ms_per_env_step']:.1f} ms per env step "
+                f"({pz['steps']} steps) -> ours is {out['ratio']:,.0f}x faster"
+            )
+    _print("")
+    return out
+
+
+def main() -> None:
+    run(sys.argv[1:])
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,164 @@
+"""The benchmark runs end to end and reports well-formed, positive numbers.
+
+No timing thresholds here: speed is shown by ``python -m madrl_fast.bench``, never asserted.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from madrl_fast import bench
+
+TINY = ["--quick", "--seconds", "0.01", "--warmup", "1"]
+
+
+def _pettingzoo_importable() -> bool:
+    try:
+        from pettingzoo.sisl import pursuit_v5  # noqa: F401
+    except (ImportError, gym.error.Error):  # sisl raises DependencyNotInstalled
+        return False
+    return True
+
+
+def _check_measurement(r: dict, num_envs: int, num_threads: int) -> None:
+    assert r["num_envs"] == num_envs and r["num_threads"] == num_threads
+    assert r["n_agents"] == 8
+    assert r["steps"] >= 1 and r["seconds"] > 0
+    for key in ("env_steps_per_s", "agent_steps_per_s", "ms_per_step", "ms_per_env_step"):
+        assert r[key] > 0, key
+    # agent-steps/s is env steps/s times the agent count, by definition.
+    assert r["agent_steps_per_s"] == pytest.approx(r["env_steps_per_s"] * 8)
+
+
+def test_quick_run_structure_and_json(tmp_path: Path) -> None:
+    path = tmp_path / "bench.json"
+    argv = [
+        "pursuit",
+        *TINY,
+        "--num-envs",
+        "1",
+        "4",
+        "--num-threads",
+        "1",
+        "2",
+        "--large",
+        "--large-num-envs",
+        "2",
+        "--memory",
+        "--memory-num-envs",
+        "8",
+        "--memory-steps",
+        "20",
+        "--json",
+        str(path),
+    ]
+    r = bench.run(argv)
+    assert r["task"] == "pursuit" and r["preset"] == "paper"
+    assert r["config"]["x_size"] == 16 and r["config"]["n_pursuers"] == 8
+    assert [(m["num_envs"], m["num_threads"]) for m in r["sweep"]] == [
+        (1, 1),
+        (4, 1),
+        (1, 2),
+        (4, 2),
+    ]
+    for m in r["sweep"]:
+        _check_measurement(m, m["num_envs"], m["num_threads"])
+    assert "pettingzoo" not in r  # only with --vs-pettingzoo
+
+    large = r["large"]["ours"]
+    assert large["n_agents"] == 200 and large["num_envs"] == 2 and large["num_threads"] == 1
+    assert large["ms_per_env_step"] > 0
+
+    mem = r["memory"]
+    assert mem["env_steps"] == 8 * 20
+    assert mem["rss_before_mib"] > 0 and mem["rss_after_mib"] > 0
+    assert np.isfinite(mem["growth_mib"]) and len(mem["rss_trace_mib"]) >= 1
+
+    assert json.loads(path.read_text()) == json.loads(json.dumps(r))
+
+
+def test_preset_pettingzoo() -> None:
+    r = bench.run(["pursuit", *TINY, "--preset", "pettingzoo", "--num-envs", "2"])
+    assert r["preset"] == "pettingzoo" and r["config"]["obs_layout"] == "image_yx"
+    _check_measurement(r["sweep"][0], 2, 1)
+
+
+@pytest.mark.skipif(not _pettingzoo_importable(), reason="pettingzoo[sisl] not importable")
+def test_vs_pettingzoo_reports_ratios() -> None:
+    argv = [
+        "pursuit",
+        *TINY,
+        "--num-envs",
+        "4",
+        "--num-threads",
+        "2",
+        "--vs-pettingzoo",
+        "--pz-seconds",
+        "0.05",
+        "--large",
+        "--large-num-envs",
+        "1",
+        "--pz-large-steps",
+        "1",
+    ]
+    r = bench.run(argv)
+    pz = r["pettingzoo"]
+    assert pz["agent_steps_per_s"] > 0 and pz["steps"] >= 1
+    for name in (
+        "x_size",
+        "y_size",
+        "n_pursuers",
+        "n_evaders",
+        "obs_range",
+        "n_catch",
+        "surround",
+        "max_cycles",
+    ):
+        assert pz["kwargs"][name] == r["config"][name], name
+    assert pz["ratio"]["best"] > 0 and pz["ratio"]["num_envs_1"] > 0
+    # The sweep ran on two threads only, so the one-thread numbers were measured on the side.
+    assert pz["ours_num_envs_1"]["num_envs"] == 1
+    assert pz["ours_num_envs_1"]["num_threads"] == pz["ours_best"]["num_threads"] == 1
+    assert pz["ours_best"]["num_envs"] in (1, 4)
+    assert r["large"]["pettingzoo"]["ms_per_env_step"] > 0 and r["large"]["ratio"] > 0
+
+
+def test_missing_pettingzoo_is_skipped(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
+    def unavailable(cfg):
+        raise ImportError("pettingzoo.sisl.pursuit_v5 is not importable (test)")
+
+    task = dataclasses.replace(bench.TASKS["pursuit"], pettingzoo=unavailable)
+    monkeypatch.setitem(bench.TASKS, "pursuit", task)
+    r = bench.run(["pursuit", *TINY, "--num-envs", "1", "--vs-pettingzoo"])
+    assert "not importable" in r["pettingzoo"]["skipped"]
+    assert "PettingZoo comparison skipped" in capsys.readouterr().out
+
+
+def test_unknown_task_is_an_argparse_error(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        bench.run(["no_such_task", "--quick"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "invalid choice" in err and "pursuit" in err
+
+
+@pytest.mark.parametrize("argv", [["--preset", "nope"], ["--num-envs", "0"], ["--seconds", "0"]])
+def test_bad_options_are_argparse_errors(argv: list[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        bench.run(["pursuit", "--quick", *argv])
+    assert exc.value.code == 2
+
+
+def test_draw_actions_covers_the_space() -> None:
+    rng = np.random.default_rng(0)
+    a = bench.draw_actions(gym.spaces.Discrete(5), (100, 3), rng)
+    assert a.shape == (100, 3) and a.dtype == np.int32 and a.min() == 0 and a.max() == 4
+    box = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
+    b = bench.draw_actions(box, (10,), rng)
+    assert b.shape == (10, 2) and b.dtype == np.float32 and np.abs(b).max() <= 2.0
