@@ -105,13 +105,15 @@ class PursuitWorld {
         n_e_(cfg.n_evaders),
         range_(cfg.obs_range),
         half_(cfg.obs_range / 2),
-        pad_ys_(cfg.y_size + 2 * half_),
+        border_(std::max(half_, 1)),
+        pad_ys_(cfg.y_size + 2 * border_),
         obs_dim_(ObsDim(cfg)),
         obstacle_(static_cast<size_t>(xs_) * ys_, 0),
         pcount_(obstacle_.size(), 0),
         ecount_(obstacle_.size(), 0),
         mark_(obstacle_.size(), 0),
-        obstacle_pad_(static_cast<size_t>(xs_ + 2 * half_) * pad_ys_, 0.0f),
+        need_(obstacle_.size(), 0),
+        obstacle_pad_(static_cast<size_t>(xs_ + 2 * border_) * pad_ys_, 0.0f),
         pursuer_pad_(obstacle_pad_.size(), 0.0f),
         evader_pad_(obstacle_pad_.size(), 0.0f),
         pursuer_xy_(2 * n_p_, 0),
@@ -235,11 +237,11 @@ class PursuitWorld {
     std::fill(pursuer_pad_.begin(), pursuer_pad_.end(), 0.0f);
     std::fill(evader_pad_.begin(), evader_pad_.end(), 0.0f);
     n_alive_ = 0;
-    for (int i = 0; i < n_p_; ++i) AddCount(&pcount_, &pursuer_pad_, PursuerCell(i), +1);
+    for (int i = 0; i < n_p_; ++i) AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], +1);
     for (int j = 0; j < n_e_; ++j) {
       alive_[j] = s.evader_alive[j] ? 1 : 0;
       if (alive_[j]) {
-        AddCount(&ecount_, &evader_pad_, EvaderCell(j), +1);
+        AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], +1);
         ++n_alive_;
       }
     }
@@ -249,9 +251,8 @@ class PursuitWorld {
 
  private:
   int Cell(int x, int y) const { return x * ys_ + y; }
-  int PadCell(int cell) const { return (cell / ys_ + half_) * pad_ys_ + cell % ys_ + half_; }
+  int PadCell(int x, int y) const { return (x + border_) * pad_ys_ + y + border_; }
   int PursuerCell(int i) const { return Cell(pursuer_xy_[2 * i], pursuer_xy_[2 * i + 1]); }
-  int EvaderCell(int j) const { return Cell(evader_xy_[2 * j], evader_xy_[2 * j + 1]); }
   bool InMap(int x, int y) const { return 0 <= x && x < xs_ && 0 <= y && y < ys_; }
   float CountValue(int count) const {
     return static_cast<float>(static_cast<double>(count) / cfg_.layer_norm);
@@ -272,9 +273,11 @@ class PursuitWorld {
   }
 
   // Keeps an occupancy count and its padded float image (count / layer_norm) in step.
-  void AddCount(std::vector<int32_t>* count, std::vector<float>* pad, int cell, int delta) {
+  void AddCount(std::vector<int32_t>* count, std::vector<float>* pad, const int32_t* xy,
+                int delta) {
+    const int cell = Cell(xy[0], xy[1]);
     (*count)[cell] += delta;
-    (*pad)[PadCell(cell)] = CountValue((*count)[cell]);
+    (*pad)[PadCell(xy[0], xy[1])] = CountValue((*count)[cell]);
   }
 
   void BuildMap() {
@@ -301,11 +304,27 @@ class PursuitWorld {
     BuildObstaclePad();
   }
 
-  // Channel 0 image: obstacle_value on obstacles and on the padding outside the map.
+  // Everything derived from the map alone: the channel-0 image (obstacle_value on obstacles and
+  // on the padding outside the map) and each cell's surround requirement.
   void BuildObstaclePad() {
     std::fill(obstacle_pad_.begin(), obstacle_pad_.end(), cfg_.obstacle_value);
-    for (int c = 0; c < xs_ * ys_; ++c)
-      obstacle_pad_[PadCell(c)] = obstacle_[c] ? cfg_.obstacle_value : 0.0f;
+    for (int x = 0; x < xs_; ++x)
+      for (int y = 0; y < ys_; ++y) {
+        obstacle_pad_[PadCell(x, y)] = obstacle_[Cell(x, y)] ? cfg_.obstacle_value : 0.0f;
+        need_[Cell(x, y)] = static_cast<int8_t>(SurroundNeed(x, y));
+      }
+  }
+
+  // need(e): in-map neighbour cells that are not obstacles.  Quirk (both REF and MNT): the
+  // obstacle discount tests 0 < x and 0 < y, so obstacles on those borders still count.
+  int SurroundNeed(int x, int y) const {
+    int need = 4 - (x == 0 || x == xs_ - 1) - (y == 0 || y == ys_ - 1);
+    for (int d = 0; d < kNumMoves; ++d) {
+      const int nx = x + kDx[d], ny = y + kDy[d];
+      const bool counted = !cfg_.surround_border_quirk || (nx > 0 && ny > 0);
+      if (InMap(nx, ny) && obstacle_[Cell(nx, ny)] && counted) --need;
+    }
+    return need;
   }
 
   void DrawSpawnWindow() {
@@ -363,7 +382,8 @@ class PursuitWorld {
              int32_t* out_y) {
     *out_x = x;
     *out_y = y;
-    AddCount(group, pad, Cell(x, y), +1);
+    const int32_t xy[2] = {x, y};
+    AddCount(group, pad, xy, +1);
   }
 
   // Evaders on the 4 neighbour cells, coordinates clamped into the map (so a border pursuer
@@ -389,10 +409,10 @@ class PursuitWorld {
   void MovePursuer(int i, int action) {
     int nx, ny;
     if (!Target(&pursuer_xy_[2 * i], action, &nx, &ny)) return;
-    AddCount(&pcount_, &pursuer_pad_, PursuerCell(i), -1);
+    AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], -1);
     pursuer_xy_[2 * i] = nx;
     pursuer_xy_[2 * i + 1] = ny;
-    AddCount(&pcount_, &pursuer_pad_, PursuerCell(i), +1);
+    AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], +1);
   }
 
   void MoveEvaders(const int32_t* external) {
@@ -405,27 +425,21 @@ class PursuitWorld {
         action = static_cast<int>(rng_.Below(kNumActions));
       int nx, ny;
       if (!Target(&evader_xy_[2 * j], action, &nx, &ny)) continue;
-      AddCount(&ecount_, &evader_pad_, EvaderCell(j), -1);
+      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], -1);
       evader_xy_[2 * j] = nx;
       evader_xy_[2 * j + 1] = ny;
-      AddCount(&ecount_, &evader_pad_, EvaderCell(j), +1);
+      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], +1);
     }
   }
 
   // Surround rule: captured iff the distinct pursuer-occupied neighbour cells number need(e).
   // Marks the capturing cells.  Returns whether the evader is captured.
   bool SurroundCaptured(int x, int y) {
-    int need = 4 - (x == 0 || x == xs_ - 1) - (y == 0 || y == ys_ - 1);
-    int occupied = 0;
-    for (int d = 0; d < kNumMoves; ++d) {
-      const int nx = x + kDx[d], ny = y + kDy[d];
-      if (!InMap(nx, ny)) continue;
-      // Quirk (both REF and MNT): the obstacle discount tests 0 < x, 0 < y.
-      const bool counted = !cfg_.surround_border_quirk || (nx > 0 && ny > 0);
-      if (obstacle_[Cell(nx, ny)] && counted) --need;
-      if (pcount_[Cell(nx, ny)] > 0) ++occupied;
-    }
-    if (occupied != need) return false;
+    // The padded pursuer image is > 0 exactly where a pursuer stands and 0 outside the map,
+    // so the four neighbours need no bounds tests.
+    const float* p = pursuer_pad_.data() + PadCell(x, y);
+    const int occupied = (p[-pad_ys_] > 0) + (p[pad_ys_] > 0) + (p[-1] > 0) + (p[1] > 0);
+    if (occupied != need_[Cell(x, y)]) return false;
     for (int d = 0; d < kNumMoves; ++d) {
       const int nx = x + kDx[d], ny = y + kDy[d];
       if (InMap(nx, ny) && pcount_[Cell(nx, ny)] > 0) Mark(Cell(nx, ny));
@@ -456,7 +470,7 @@ class PursuitWorld {
       alive_[j] = 0;
       --n_alive_;
       ++captures;
-      AddCount(&ecount_, &evader_pad_, Cell(x, y), -1);
+      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], -1);
     }
     for (int i = 0; i < n_p_; ++i) capturer_[i] = mark_[PursuerCell(i)];
     for (int cell : marked_) mark_[cell] = 0;
@@ -482,19 +496,20 @@ class PursuitWorld {
     const float id = static_cast<float>(static_cast<double>(i) / n_p_);
     const int channels = ObsChannels(cfg_);
     // The window's cell (wx, wy) is map cell (px - half + wx, py - half + wy), which is padded
-    // cell (px + wx, py + wy).
+    // cell (px + shift + wx, py + shift + wy).
+    const int shift = border_ - half_;
     if (cfg_.obs_layout == MADRL_PURSUIT_OBS_VECTOR && !cfg_.stale_out_of_map_obs) {
       for (int c = 0; c < 3; ++c)
         for (int wx = 0; wx < range_; ++wx)
           std::memcpy(out + (c * range_ + wx) * range_,
-                      grids[c] + static_cast<size_t>(px + wx) * pad_ys_ + py,
+                      grids[c] + static_cast<size_t>(px + shift + wx) * pad_ys_ + py + shift,
                       sizeof(float) * range_);
       if (cfg_.include_id) out[3 * range_ * range_] = id;
       return;
     }
     for (int wx = 0; wx < range_; ++wx)
       for (int wy = 0; wy < range_; ++wy) {
-        const size_t pad = static_cast<size_t>(px + wx) * pad_ys_ + py + wy;
+        const size_t pad = static_cast<size_t>(px + shift + wx) * pad_ys_ + py + shift + wy;
         // REF quirk: counts of window cells outside the map keep their previous values.
         const bool stale = cfg_.stale_out_of_map_obs && !InMap(px - half_ + wx, py - half_ + wy);
         for (int c = 0; c < 3; ++c)
@@ -508,11 +523,14 @@ class PursuitWorld {
 
   const MadrlPursuitConfig& cfg_;
   const std::vector<uint8_t>& base_map_;
-  const int xs_, ys_, n_p_, n_e_, range_, half_, pad_ys_, obs_dim_;
+  const int xs_, ys_, n_p_, n_e_, range_, half_;
+  const int border_;  // padding around the map: the window half-width, at least 1
+  const int pad_ys_, obs_dim_;
   Rng rng_;
   std::vector<uint8_t> obstacle_;       // [xs * ys], index x * ys + y
   std::vector<int32_t> pcount_, ecount_;  // agents per cell
   std::vector<uint8_t> mark_;           // capture cells of the current step
+  std::vector<int8_t> need_;            // surround requirement per cell (depends on the map)
   std::vector<int> marked_, candidates_;  // preallocated scratch lists
   std::vector<float> obstacle_pad_, pursuer_pad_, evader_pad_;  // padded channel images
   std::vector<int32_t> pursuer_xy_, evader_xy_;

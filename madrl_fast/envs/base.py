@@ -50,6 +50,8 @@ class VecEnv:
     }
     num_envs: int
     num_agents: int
+    agent_prefix: str = "agent"
+    noop_action: Any = None  # an action that does nothing, where the task has one
     single_observation_space: gym.Space
     single_action_space: gym.Space
 

@@ -30,18 +30,9 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 import madrl_fast
 
-# Per-task facts a vec env class may not declare itself (class attributes ``noop_action`` and
-# ``metadata["render_fps"]`` take precedence).
-_TASK_DEFAULTS: dict[str, dict[str, Any]] = {
-    "pursuit": {"noop_action": 4, "render_fps": 5},  # 4 = stay
-}
-
-
-def _noop_action(env_id: str, vec: Any, space: gym.Space) -> Any:
-    """The task's do-nothing action, or None when it has none."""
+def _noop_action(vec: Any, space: gym.Space) -> Any:
+    """The task's do-nothing action (the vec env's ``noop_action``), or None when it has none."""
     noop = getattr(vec, "noop_action", None)
-    if noop is None:
-        noop = _TASK_DEFAULTS.get(env_id, {}).get("noop_action")
     if noop is None and isinstance(space, gym.spaces.Box):
         zeros = np.zeros(space.shape, space.dtype)  # zero force/torque, where that is legal
         noop = zeros if space.contains(zeros) else None
@@ -67,12 +58,11 @@ class ParallelAdapter(ParallelEnv):
         self.vec_env = madrl_fast.make(env_id, num_envs=1, **kwargs)
         vec = self.vec_env
 
-        defaults = _TASK_DEFAULTS.get(env_id, {})
         self.metadata = {
             "render_modes": render_modes,
             "name": f"madrl_fast_{env_id}",
             "is_parallelizable": True,
-            "render_fps": cls.metadata.get("render_fps", defaults.get("render_fps", 30)),
+            "render_fps": cls.metadata.get("render_fps", 30),
         }
         prefix = getattr(vec, "agent_prefix", "agent")
         self.possible_agents = [f"{prefix}_{i}" for i in range(vec.num_agents)]
@@ -82,7 +72,7 @@ class ParallelAdapter(ParallelEnv):
         self.action_spaces = dict.fromkeys(self.possible_agents, vec.single_action_space)
         if hasattr(vec, "state_space"):
             self.state_space = vec.state_space()
-        self._noop = _noop_action(env_id, vec, vec.single_action_space)
+        self._noop = _noop_action(vec, vec.single_action_space)
 
     def observation_space(self, agent: str) -> gym.Space:
         """The observation space of ``agent`` (the same object on every call)."""

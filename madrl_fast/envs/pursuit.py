@@ -274,6 +274,8 @@ class PursuitEnv(VecEnv):
     """``num_envs`` Pursuit envs stepped in one native call; see the module docstring."""
 
     agent_prefix = "pursuer"  # PettingZoo agent names: pursuer_0, pursuer_1, ...
+    noop_action = 4  # stay: what the PettingZoo adapter plays for agents given no action
+    metadata = {**VecEnv.metadata, "render_fps": 5}
 
     def __init__(
         self,
