@@ -1,7 +1,8 @@
 # Short entry points; the real build is setup.py + madrl_fast/_build.py (cffi).
 PYTHON ?= python3
 DEB_PACKAGES := g++ libbox2d-dev libeigen3-dev
-ASAN_LIB = $(shell g++ -print-file-name=libasan.so)
+# libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
+SAN_PRELOAD = $(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)
 
 .PHONY: all deps test bench sanitize clean
 
@@ -23,7 +24,7 @@ bench: all
 # instrumented, so the sanitizer runtime is preloaded and leak checks are left off).
 sanitize: clean
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
-	LD_PRELOAD=$(ASAN_LIB) ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
+	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	$(PYTHON) -m pytest tests -k "not learner" -p no:cacheprovider
 	$(MAKE) clean all

@@ -100,6 +100,7 @@ typedef struct MadrlPursuitConfig {
   uint8_t external_evaders;
   uint8_t surround_border_quirk;
   uint8_t stale_out_of_map_obs;
+  uint8_t truncation_overrides_termination;
 } MadrlPursuitConfig;
 
 typedef struct MadrlPursuitDims {

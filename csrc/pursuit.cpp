@@ -183,8 +183,10 @@ class PursuitWorld {
     }
     mean_ = mean;
     result->captures = captures;
-    result->terminated = n_alive_ == 0;
     result->truncated = step_ >= cfg_.max_cycles;
+    // MNT sets the flags as "truncate if out of cycles, else terminate if no evader is left".
+    result->terminated =
+        n_alive_ == 0 && !(cfg_.truncation_overrides_termination && result->truncated);
   }
 
   // Rewards of the last step, mixed by local_ratio.

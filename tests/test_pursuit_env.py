@@ -100,9 +100,8 @@ def test_same_step_autoreset_and_episode_statistics() -> None:
     with mf.make("pursuit", num_envs=3, max_cycles=7, local_ratio=0.25, **SMALL) as env:
         obs, _ = env.reset(seed=2)
         rng = np.random.default_rng(1)
-        local_sum = np.zeros((3, 4))
         mixed_sum = np.zeros((3, 4))
-        for t in range(7):
+        for _ in range(7):
             prev_state = [env.get_state(e) for e in range(3)]
             obs, rew, term, trunc, info = env.step(rng.integers(0, 5, (3, 4)))
             mixed_sum += rew

@@ -36,6 +36,8 @@ Quirks and how they are handled (spec section 7):
 * surround rule skipping obstacles at x = 0 or y = 0: ``surround_border_quirk`` (pettingzoo preset
   on, paper preset off);
 * REF stale out-of-map observation cells: ``stale_out_of_map_obs`` (off in both presets);
+* MNT reporting only truncation when the last evader is caught in the last cycle:
+  ``truncation_overrides_termination`` (pettingzoo preset on);
 * REF tag-before-move and capture-after-evader-move timing: ``step_order="ref"``;
 * MNT spawn rule: ``spawn_rule="non_adjacent"``; REF id feature: ``include_id``;
 * REF heuristic window centre of R/2: ``heuristics.PursuitHeuristic(ref_centre_quirk=True)``;
@@ -135,6 +137,8 @@ class PursuitConfig:
     """Quirk: the surround rule ignores obstacles at x = 0 or y = 0."""
     stale_out_of_map_obs: bool = False
     """REF quirk: out-of-map window cells keep stale pursuer/evader counts."""
+    truncation_overrides_termination: bool = False
+    """PettingZoo: catching the last evader in the last cycle reports truncation only."""
 
     @property
     def obs_shape(self) -> tuple[int, ...]:
@@ -156,6 +160,7 @@ PRESETS: dict[str, PursuitConfig] = {
         urgency_reward=-0.1,
         local_ratio=0.0,
         surround_border_quirk=True,
+        truncation_overrides_termination=True,
     ),
 }
 
@@ -204,7 +209,8 @@ def validate_config(cfg: PursuitConfig) -> None:
     if cfg.layer_norm == 0:
         raise ValueError("layer_norm must be > 0")
     for name in ("surround", "include_id", "freeze_evaders", "external_evaders",
-                 "surround_border_quirk", "stale_out_of_map_obs"):
+                 "surround_border_quirk", "stale_out_of_map_obs",
+                 "truncation_overrides_termination"):
         if not isinstance(getattr(cfg, name), (bool, np.bool_)):
             raise TypeError(f"{name} must be a bool, got {getattr(cfg, name)!r}")
     if cfg.freeze_evaders and cfg.external_evaders:

@@ -27,7 +27,13 @@ NEIGHBOUR_DELTAS = ((-1, 0), (1, 0), (0, 1), (0, -1))
 INT_KEYS = ("x_size", "y_size", "n_pursuers", "n_evaders", "obs_range", "n_catch", "max_cycles")
 FLOAT_KEYS = ("tag_reward", "catch_reward", "urgency_reward", "local_ratio", "obstacle_value",
               "layer_norm")
-BOOL_KEYS = ("surround", "include_id", "surround_border_quirk", "stale_out_of_map_obs")
+BOOL_KEYS = (
+    "surround",
+    "include_id",
+    "surround_border_quirk",
+    "stale_out_of_map_obs",
+    "truncation_overrides_termination",
+)
 LAYOUTS = ("vector", "image_xy", "image_yx")
 STEP_ORDERS = ("ref", "mnt")
 
@@ -394,7 +400,9 @@ class ReferencePursuit:
             rewards[i] = self.local_ratio * local[i] + (1.0 - self.local_ratio) * mean
 
         self.step_count += 1
-        terminated = not bool(np.any(self.evader_alive))
         truncated = self.step_count >= self.max_cycles
+        terminated = not bool(np.any(self.evader_alive))
+        if self.truncation_overrides_termination and truncated:
+            terminated = False  # PettingZoo: an out-of-cycles step reports truncation only
         obs = self.observe()
         return obs, rewards, local, terminated, truncated, int(captures)
