@@ -46,13 +46,19 @@ def main(argv: list[str] | None = None) -> None:
     if args.episodes < 2:
         parser.error("--episodes must be >= 2 (the standard error needs two)")
     with mf.make(args.task, num_envs=args.num_envs, seed=args.seed, preset=args.preset) as env:
-        print(f"{args.task} ({args.preset} preset): {env.num_envs} envs x {env.num_agents} "
-              f"agents, {args.episodes} episodes per policy")
-        for name, policy in (("heuristic", make_policy(env, seed=args.seed)),
-                             ("random", RandomPolicy(env, seed=args.seed))):
+        print(
+            f"{args.task} ({args.preset} preset): {env.num_envs} envs x {env.num_agents} "
+            f"agents, {args.episodes} episodes per policy"
+        )
+        for name, policy in (
+            ("heuristic", make_policy(env, seed=args.seed)),
+            ("random", RandomPolicy(env, seed=args.seed)),
+        ):
             mean, se, rate = evaluate(env, policy, args.episodes)
-            print(f"  {name:9s}  global return {mean:8.3f} ± {se:.3f}   "
-                  f"{rate / 1e6:6.2f} M agent-steps/s (policy included)")
+            print(
+                f"  {name:9s}  global return {mean:8.3f} ± {se:.3f}   "
+                f"{rate / 1e6:6.2f} M agent-steps/s (policy included)"
+            )
 
 
 if __name__ == "__main__":

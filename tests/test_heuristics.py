@@ -35,8 +35,15 @@ def test_heuristic_moves_towards_nearest_evader() -> None:
     with mf.make("pursuit", obs_layout="image_xy", include_id=False) as env:
         policy = PursuitHeuristic(env.config)
         obs = np.zeros((1, 1, 7, 7, 3), np.float32)
-        for (x, y), want in {(5, 3): 1, (1, 3): 0, (3, 6): 2, (3, 0): 3, (3, 3): 4,
-                             (5, 4): 1, (4, 5): 2}.items():
+        for (x, y), want in {
+            (5, 3): 1,
+            (1, 3): 0,
+            (3, 6): 2,
+            (3, 0): 3,
+            (3, 3): 4,
+            (5, 4): 1,
+            (4, 5): 2,
+        }.items():
             obs[...] = 0
             obs[0, 0, x, y, 2] = 1
             assert policy(obs)[0, 0] == want, (x, y)

@@ -37,8 +37,13 @@ def test_shapes_dtypes_and_spaces(preset: str) -> None:
         assert rew.shape == (3, 4) and rew.dtype == np.float32
         assert term.shape == trunc.shape == (3,) and term.dtype == trunc.dtype == bool
         assert info["final_obs"].shape == obs.shape
-        assert set(info["episode"]) == {"return", "local_return", "global_return", "length",
-                                        "captures"}
+        assert set(info["episode"]) == {
+            "return",
+            "local_return",
+            "global_return",
+            "length",
+            "captures",
+        }
         for row in obs.reshape(-1, *expected):
             assert env.single_observation_space.contains(row)
         assert env.metadata["autoreset_mode"].value == "SameStep"
@@ -112,7 +117,8 @@ def test_same_step_autoreset_and_episode_statistics() -> None:
         # return = 0.25 local + 0.75 team mean, per step and so per episode.
         local_sum = ep["local_return"]
         np.testing.assert_allclose(
-            ep["return"], 0.25 * local_sum + 0.75 * local_sum.mean(1, keepdims=True), atol=1e-5)
+            ep["return"], 0.25 * local_sum + 0.75 * local_sum.mean(1, keepdims=True), atol=1e-5
+        )
         np.testing.assert_allclose(ep["global_return"], local_sum.mean(1), atol=1e-5)
         # obs already belongs to the next episode; final_obs is the last one of the old.
         assert all(env.get_state(e).step == 0 for e in range(3))
@@ -121,13 +127,25 @@ def test_same_step_autoreset_and_episode_statistics() -> None:
 
 
 def test_capture_terminates_with_catch_reward() -> None:
-    with mf.make("pursuit", num_envs=1, x_size=5, y_size=5, n_pursuers=4, n_evaders=1,
-                 map_kind="user", obstacle_map=np.zeros((5, 5), np.int8),
-                 freeze_evaders=True) as env:
+    with mf.make(
+        "pursuit",
+        num_envs=1,
+        x_size=5,
+        y_size=5,
+        n_pursuers=4,
+        n_evaders=1,
+        map_kind="user",
+        obstacle_map=np.zeros((5, 5), np.int8),
+        freeze_evaders=True,
+    ) as env:
         env.reset(seed=0)
         # Evader at (2, 2); pursuers left, right, above and one step below (2, 0).
-        state = PursuitState(np.zeros((5, 5), np.int8), np.array([[1, 2], [3, 2], [2, 3], [2, 0]]),
-                             np.array([[2, 2]]), np.array([1]))
+        state = PursuitState(
+            np.zeros((5, 5), np.int8),
+            np.array([[1, 2], [3, 2], [2, 3], [2, 0]]),
+            np.array([[2, 2]]),
+            np.array([1]),
+        )
         env.set_state(0, state)
         obs, rew, term, trunc, info = env.step(np.array([[4, 4, 4, 2]]))
         assert term[0] and not trunc[0] and info["captures"][0] == 1
@@ -137,12 +155,25 @@ def test_capture_terminates_with_catch_reward() -> None:
 
 
 def test_stack_capture_needs_n_catch_pursuers() -> None:
-    kw = dict(num_envs=1, x_size=6, y_size=6, n_pursuers=3, n_evaders=2, surround=False,
-              n_catch=2, freeze_evaders=True, obstacle_map=np.zeros((6, 6), np.int8))
+    kw = dict(
+        num_envs=1,
+        x_size=6,
+        y_size=6,
+        n_pursuers=3,
+        n_evaders=2,
+        surround=False,
+        n_catch=2,
+        freeze_evaders=True,
+        obstacle_map=np.zeros((6, 6), np.int8),
+    )
     with mf.make("pursuit", **kw) as env:
         env.reset(seed=0)
-        state = PursuitState(np.zeros((6, 6), np.int8), np.array([[3, 3], [3, 3], [0, 0]]),
-                             np.array([[3, 3], [5, 5]]), np.array([1, 1]))
+        state = PursuitState(
+            np.zeros((6, 6), np.int8),
+            np.array([[3, 3], [3, 3], [0, 0]]),
+            np.array([[3, 3], [5, 5]]),
+            np.array([1, 1]),
+        )
         env.set_state(0, state)
         _, rew, term, _, info = env.step(np.full((1, 3), 4))
         assert info["captures"][0] == 1 and not term[0]
@@ -151,8 +182,15 @@ def test_stack_capture_needs_n_catch_pursuers() -> None:
 
 
 def test_freeze_and_constraint_window() -> None:
-    with mf.make("pursuit", num_envs=4, freeze_evaders=True, constraint_window=0.25,
-                 x_size=32, y_size=32, **SMALL) as env:
+    with mf.make(
+        "pursuit",
+        num_envs=4,
+        freeze_evaders=True,
+        constraint_window=0.25,
+        x_size=32,
+        y_size=32,
+        **SMALL,
+    ) as env:
         env.reset(seed=4)
         for e in range(4):
             s = env.get_state(e)
@@ -166,8 +204,7 @@ def test_freeze_and_constraint_window() -> None:
 
 
 def test_random_maps_redrawn_per_env_and_reset() -> None:
-    with mf.make("pursuit", num_envs=3, map_kind="random", x_size=32, y_size=32,
-                 **SMALL) as env:
+    with mf.make("pursuit", num_envs=3, map_kind="random", x_size=32, y_size=32, **SMALL) as env:
         env.reset(seed=0)
         maps = [env.get_state(e).obstacles.copy() for e in range(3)]
         assert not np.array_equal(maps[0], maps[1])
@@ -180,8 +217,17 @@ def test_random_maps_redrawn_per_env_and_reset() -> None:
 
 
 def test_large_paper_task_runs() -> None:
-    with mf.make("pursuit", num_envs=2, x_size=128, y_size=128, n_pursuers=200, n_evaders=200,
-                 obs_range=21, surround=False, n_catch=16) as env:
+    with mf.make(
+        "pursuit",
+        num_envs=2,
+        x_size=128,
+        y_size=128,
+        n_pursuers=200,
+        n_evaders=200,
+        obs_range=21,
+        surround=False,
+        n_catch=16,
+    ) as env:
         obs, _ = env.reset(seed=0)
         assert obs.shape == (2, 200, 3 * 21 * 21 + 1)
         for _ in range(5):
@@ -210,6 +256,7 @@ def test_state_image_matches_get_state() -> None:
 
 
 # ------------------------------------------------------------------------------ bad input ---
+
 
 @pytest.mark.parametrize(
     "options, error, match",
@@ -277,8 +324,9 @@ def test_invalid_state_is_rejected_and_leaves_env_intact() -> None:
     with mf.make("pursuit", num_envs=1, **SMALL) as env:
         env.reset(seed=0)
         good = env.get_state(0)
-        bad = PursuitState(good.obstacles, good.pursuer_xy.copy(), good.evader_xy,
-                           good.evader_alive, 0)
+        bad = PursuitState(
+            good.obstacles, good.pursuer_xy.copy(), good.evader_xy, good.evader_alive, 0
+        )
         bad.pursuer_xy[0] = (16, 0)
         with pytest.raises(ValueError, match="outside the map"):
             env.set_state(0, bad)
@@ -286,7 +334,11 @@ def test_invalid_state_is_rejected_and_leaves_env_intact() -> None:
         with pytest.raises(ValueError, match="obstacle"):
             env.set_state(0, bad)
         with pytest.raises(ValueError, match="shape"):
-            env.set_state(0, PursuitState(good.obstacles, good.pursuer_xy[:2], good.evader_xy,
-                                          good.evader_alive))
+            env.set_state(
+                0,
+                PursuitState(
+                    good.obstacles, good.pursuer_xy[:2], good.evader_xy, good.evader_alive
+                ),
+            )
         after = env.get_state(0)
         assert np.array_equal(after.pursuer_xy, good.pursuer_xy)

@@ -20,25 +20,75 @@ from tests.reference.pursuit import ReferencePursuit, complex_map, rectangle_map
 NUM_ENVS = 2
 
 CASES = {
-    "paper-rect-surround": dict(preset="paper", x_size=8, y_size=8, n_pursuers=4, n_evaders=3,
-                                obs_range=5),
-    "paper-rect-stack": dict(preset="paper", x_size=7, y_size=9, n_pursuers=5, n_evaders=4,
-                             obs_range=3, surround=False, n_catch=2, local_ratio=0.3),
-    "paper-complex-image": dict(preset="paper", map_kind="complex", x_size=10, y_size=10,
-                                n_pursuers=4, n_evaders=3, obs_range=5, obs_layout="image_xy"),
-    "paper-random-stale": dict(preset="paper", map_kind="random", x_size=16, y_size=16,
-                               n_pursuers=4, n_evaders=3, obs_range=7, stale_out_of_map_obs=True),
-    "paper-user-quirk": dict(preset="paper", n_pursuers=3, n_evaders=3, obs_range=3,
-                             surround_border_quirk=True, urgency_reward=-0.05,
-                             obstacle_map="border"),
-    "mnt-rect-surround": dict(preset="pettingzoo", x_size=8, y_size=8, n_pursuers=4,
-                              n_evaders=3, obs_range=5),
-    "mnt-complex-stack": dict(preset="pettingzoo", map_kind="complex", x_size=6, y_size=7,
-                              n_pursuers=8, n_evaders=3, obs_range=3, surround=False, n_catch=2,
-                              shared_reward=False),
-    "mnt-user-vector-id": dict(preset="pettingzoo", obs_layout="vector", include_id=True,
-                               n_pursuers=3, n_evaders=2, obs_range=5, local_ratio=0.5,
-                               obstacle_map="border", max_cycles=40),
+    "paper-rect-surround": dict(
+        preset="paper", x_size=8, y_size=8, n_pursuers=4, n_evaders=3, obs_range=5
+    ),
+    "paper-rect-stack": dict(
+        preset="paper",
+        x_size=7,
+        y_size=9,
+        n_pursuers=5,
+        n_evaders=4,
+        obs_range=3,
+        surround=False,
+        n_catch=2,
+        local_ratio=0.3,
+    ),
+    "paper-complex-image": dict(
+        preset="paper",
+        map_kind="complex",
+        x_size=10,
+        y_size=10,
+        n_pursuers=4,
+        n_evaders=3,
+        obs_range=5,
+        obs_layout="image_xy",
+    ),
+    "paper-random-stale": dict(
+        preset="paper",
+        map_kind="random",
+        x_size=16,
+        y_size=16,
+        n_pursuers=4,
+        n_evaders=3,
+        obs_range=7,
+        stale_out_of_map_obs=True,
+    ),
+    "paper-user-quirk": dict(
+        preset="paper",
+        n_pursuers=3,
+        n_evaders=3,
+        obs_range=3,
+        surround_border_quirk=True,
+        urgency_reward=-0.05,
+        obstacle_map="border",
+    ),
+    "mnt-rect-surround": dict(
+        preset="pettingzoo", x_size=8, y_size=8, n_pursuers=4, n_evaders=3, obs_range=5
+    ),
+    "mnt-complex-stack": dict(
+        preset="pettingzoo",
+        map_kind="complex",
+        x_size=6,
+        y_size=7,
+        n_pursuers=8,
+        n_evaders=3,
+        obs_range=3,
+        surround=False,
+        n_catch=2,
+        shared_reward=False,
+    ),
+    "mnt-user-vector-id": dict(
+        preset="pettingzoo",
+        obs_layout="vector",
+        include_id=True,
+        n_pursuers=3,
+        n_evaders=2,
+        obs_range=5,
+        local_ratio=0.5,
+        obstacle_map="border",
+        max_cycles=40,
+    ),
 }
 
 
@@ -86,9 +136,15 @@ def make_env(options: dict, seed: int):
 
 def new_reference(env, index: int, prev_obs: np.ndarray) -> ReferencePursuit:
     s = env.get_state(index)
-    return ReferencePursuit(reference_config(env.config), s.obstacles, s.pursuer_xy, s.evader_xy,
-                            s.evader_alive, s.step,
-                            prev_obs=prev_obs.reshape(env.num_agents, -1).copy())
+    return ReferencePursuit(
+        reference_config(env.config),
+        s.obstacles,
+        s.pursuer_xy,
+        s.evader_xy,
+        s.evader_alive,
+        s.step,
+        prev_obs=prev_obs.reshape(env.num_agents, -1).copy(),
+    )
 
 
 def assert_same_state(env, index: int, ref: ReferencePursuit) -> None:
@@ -114,14 +170,17 @@ def test_lockstep_parity(name: str) -> None:
         # Pursuers mostly converge on an evader and evaders mostly stay, so that captures and
         # whole-team terminations happen often; random moves unstick them at obstacles.
         chase = np.stack([surround_driver(env.get_state(e), rng) for e in range(NUM_ENVS)])
-        actions = np.where(rng.random((NUM_ENVS, n_p)) < 0.75, chase,
-                           rng.integers(0, 5, (NUM_ENVS, n_p)))
-        evader_actions = np.where(rng.random((NUM_ENVS, n_e)) < 0.6, 4,
-                                  rng.integers(0, 5, (NUM_ENVS, n_e)))
+        actions = np.where(
+            rng.random((NUM_ENVS, n_p)) < 0.75, chase, rng.integers(0, 5, (NUM_ENVS, n_p))
+        )
+        evader_actions = np.where(
+            rng.random((NUM_ENVS, n_e)) < 0.6, 4, rng.integers(0, 5, (NUM_ENVS, n_e))
+        )
         obs, rew, term, trunc, info = env.step(actions, evader_actions)
         for e in range(NUM_ENVS):
             ref_obs, ref_rew, _, ref_term, ref_trunc, ref_caps = refs[e].step(
-                actions[e], evader_actions[e])
+                actions[e], evader_actions[e]
+            )
             assert bool(term[e]) == ref_term and bool(trunc[e]) == ref_trunc
             assert info["captures"][e] == ref_caps
             np.testing.assert_allclose(rew[e], ref_rew, rtol=1e-6, atol=1e-6)
@@ -149,8 +208,9 @@ def test_fixed_maps_match_reference_builders(size: tuple[int, int]) -> None:
         want = builder(xs, ys)
         if (want == 0).sum() < 2:
             continue
-        with mf.make("pursuit", map_kind=kind, x_size=xs, y_size=ys, n_pursuers=1,
-                     n_evaders=1) as env:
+        with mf.make(
+            "pursuit", map_kind=kind, x_size=xs, y_size=ys, n_pursuers=1, n_evaders=1
+        ) as env:
             np.testing.assert_array_equal(env.get_state(0).obstacles, want, err_msg=kind)
 
 

@@ -132,7 +132,8 @@ class VecEnv:
         if actions.dtype.kind not in "iu":
             raise TypeError(f"actions must be an integer array, got dtype {actions.dtype}")
         if actions.size and (actions.min() < 0 or actions.max() >= n):
-            raise ValueError(f"actions must be in [0, {n - 1}], got values in "
-                             f"[{actions.min()}, {actions.max()}]")
+            raise ValueError(
+                f"actions must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
+            )
         np.copyto(out, actions, casting="unsafe")
         return out

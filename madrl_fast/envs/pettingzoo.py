@@ -30,6 +30,7 @@ from pettingzoo.utils.conversions import parallel_to_aec
 
 import madrl_fast
 
+
 def _noop_action(vec: Any, space: gym.Space) -> Any:
     """The task's do-nothing action (the vec env's ``noop_action``), or None when it has none."""
     noop = getattr(vec, "noop_action", None)

@@ -208,9 +208,15 @@ def validate_config(cfg: PursuitConfig) -> None:
     _check_float("layer_norm", cfg.layer_norm, 0.0)
     if cfg.layer_norm == 0:
         raise ValueError("layer_norm must be > 0")
-    for name in ("surround", "include_id", "freeze_evaders", "external_evaders",
-                 "surround_border_quirk", "stale_out_of_map_obs",
-                 "truncation_overrides_termination"):
+    for name in (
+        "surround",
+        "include_id",
+        "freeze_evaders",
+        "external_evaders",
+        "surround_border_quirk",
+        "stale_out_of_map_obs",
+        "truncation_overrides_termination",
+    ):
         if not isinstance(getattr(cfg, name), (bool, np.bool_)):
             raise TypeError(f"{name} must be a bool, got {getattr(cfg, name)!r}")
     if cfg.freeze_evaders and cfg.external_evaders:
@@ -339,11 +345,16 @@ class PursuitEnv(VecEnv):
         out.obs = self._obs_ptr
         self._out_buffers = []
         for field, array in (
-            ("final_obs", self._final_obs), ("rewards", self._rewards),
-            ("terminated", self._terminated), ("truncated", self._truncated),
-            ("captures", self._captures), ("episode_return", self._ep_return),
-            ("episode_local_return", self._ep_local), ("episode_global_return", self._ep_global),
-            ("episode_length", self._ep_length), ("episode_captures", self._ep_captures),
+            ("final_obs", self._final_obs),
+            ("rewards", self._rewards),
+            ("terminated", self._terminated),
+            ("truncated", self._truncated),
+            ("captures", self._captures),
+            ("episode_return", self._ep_return),
+            ("episode_local_return", self._ep_local),
+            ("episode_global_return", self._ep_global),
+            ("episode_length", self._ep_length),
+            ("episode_captures", self._ep_captures),
         ):
             self._out_buffers.append(_native.pointer(array))
             setattr(out, field, self._out_buffers[-1])
@@ -358,8 +369,9 @@ class PursuitEnv(VecEnv):
 
     # -- VecEnv hooks ------------------------------------------------------------------------
     def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
-        _native.check(lib.madrl_pursuit_reset(
-            self._handle, int(seed is not None), seed or 0, self._obs_ptr))
+        _native.check(
+            lib.madrl_pursuit_reset(self._handle, int(seed is not None), seed or 0, self._obs_ptr)
+        )
         return self._obs, {}
 
     def step(self, actions: Any, evader_actions: Any = None) -> tuple:
@@ -379,8 +391,9 @@ class PursuitEnv(VecEnv):
             evader_ptr = self._evader_ptr
         elif evader_actions is not None:
             raise ValueError("evader_actions is only accepted when external_evaders is set")
-        _native.check(lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr,
-                                             self._out))
+        _native.check(
+            lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr, self._out)
+        )
         terminated = self._terminated.view(bool)
         truncated = self._truncated.view(bool)
         np.logical_or(terminated, truncated, out=self._done)
@@ -407,7 +420,8 @@ class PursuitEnv(VecEnv):
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)
         return render.pursuit_frame(
-            s.obstacles, s.pursuer_xy, s.evader_xy[s.evader_alive], self.config.obs_range)
+            s.obstacles, s.pursuer_xy, s.evader_xy[s.evader_alive], self.config.obs_range
+        )
 
     def _close(self) -> None:
         lib.madrl_pursuit_destroy(self._handle)
@@ -459,8 +473,12 @@ class PursuitEnv(VecEnv):
 
     @staticmethod
     def _state_struct(s: PursuitState):
-        keep = [_native.pointer(s.obstacles), _native.pointer(s.pursuer_xy),
-                _native.pointer(s.evader_xy), _native.pointer(s.evader_alive)]
+        keep = [
+            _native.pointer(s.obstacles),
+            _native.pointer(s.pursuer_xy),
+            _native.pointer(s.evader_xy),
+            _native.pointer(s.evader_alive),
+        ]
         c = ffi.new("MadrlPursuitState *")
         c.obstacles, c.pursuer_xy, c.evader_xy, c.evader_alive = keep
         c.step = s.step
@@ -484,6 +502,9 @@ class PursuitEnv(VecEnv):
 
     def state_space(self) -> gym.spaces.Box:
         cfg = self.config
-        shape = (cfg.y_size, cfg.x_size, 3) if cfg.obs_layout == "image_yx" else (
-            cfg.x_size, cfg.y_size, 3)
+        shape = (
+            (cfg.y_size, cfg.x_size, 3)
+            if cfg.obs_layout == "image_yx"
+            else (cfg.x_size, cfg.y_size, 3)
+        )
         return gym.spaces.Box(0.0, self.single_observation_space.high.max(), shape, np.float32)

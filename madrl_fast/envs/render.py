@@ -47,8 +47,15 @@ def pursuit_frame(
     half = obs_range // 2
     for x, y in pursuer_xy:
         top = (ys - 1 - (y + half)) * cell_px
-        blend_rect(frame, top, top + obs_range * cell_px,
-                   (x - half) * cell_px, (x - half + obs_range) * cell_px, ORANGE, 0.25)
+        blend_rect(
+            frame,
+            top,
+            top + obs_range * cell_px,
+            (x - half) * cell_px,
+            (x - half + obs_range) * cell_px,
+            ORANGE,
+            0.25,
+        )
     for group, color in ((evader_xy, BLUE), (pursuer_xy, RED)):
         for x, y in group:
             fill_disc(frame, (x + 0.5) * cell_px, (ys - 1 - y + 0.5) * cell_px, cell_px / 3, color)

@@ -25,8 +25,14 @@ ACTION_DELTAS = ((-1, 0), (1, 0), (0, 1), (0, -1), (0, 0))
 NEIGHBOUR_DELTAS = ((-1, 0), (1, 0), (0, 1), (0, -1))
 
 INT_KEYS = ("x_size", "y_size", "n_pursuers", "n_evaders", "obs_range", "n_catch", "max_cycles")
-FLOAT_KEYS = ("tag_reward", "catch_reward", "urgency_reward", "local_ratio", "obstacle_value",
-              "layer_norm")
+FLOAT_KEYS = (
+    "tag_reward",
+    "catch_reward",
+    "urgency_reward",
+    "local_ratio",
+    "obstacle_value",
+    "layer_norm",
+)
 BOOL_KEYS = (
     "surround",
     "include_id",
@@ -46,6 +52,7 @@ def as_float32_value(v):
 # --------------------------------------------------------------------------------------------------
 # Maps
 # --------------------------------------------------------------------------------------------------
+
 
 def rectangle_map(x_size, y_size):
     """Rectangle map: (i, j) is an obstacle iff 0.3 < i/xs < 0.7 and 0.2 < j/ys < 0.8."""
@@ -71,7 +78,7 @@ COMPLEX_RECTANGLES = (
 
 def _rect_range(centre_frac, length_frac, scale):
     """Half-open integer index range [lo, hi) of one rectangle side, clamped into [0, scale]."""
-    centre = round(scale * centre_frac)   # built-in round: half to even
+    centre = round(scale * centre_frac)  # built-in round: half to even
     length = round(scale * length_frac)
     if length <= 1:
         lo = centre
@@ -85,10 +92,10 @@ def _rect_range(centre_frac, length_frac, scale):
 
 
 def complex_map(x_size, y_size):
-    """Complex map: five rectangles, rasterised with the axes swapped (see the spec, section 1.2)."""
+    """Complex map: five rectangles rasterised with the axes swapped (spec section 1.2)."""
     obstacles = np.zeros((x_size, y_size), dtype=np.int8)
     for cx, cy, lx, ly in COMPLEX_RECTANGLES:
-        # (cx, lx) is scaled by y_size and gives the y range; (cy, ly) by x_size and gives the x range.
+        # (cx, lx) is scaled by y_size and gives the y range; (cy, ly) by x_size, the x range.
         y_lo, y_hi = _rect_range(cx, lx, y_size)
         x_lo, x_hi = _rect_range(cy, ly, x_size)
         for x in range(x_lo, x_hi):
@@ -100,6 +107,7 @@ def complex_map(x_size, y_size):
 # --------------------------------------------------------------------------------------------------
 # Environment
 # --------------------------------------------------------------------------------------------------
+
 
 class ReferencePursuit:
     """One Pursuit environment, started from a given state.
@@ -119,9 +127,9 @@ class ReferencePursuit:
         self.step_order = str(config["step_order"])
         self.obs_layout = str(config["obs_layout"])
         if self.step_order not in STEP_ORDERS:
-            raise ValueError("unknown step_order %r" % (self.step_order,))
+            raise ValueError(f"unknown step_order {self.step_order!r}")
         if self.obs_layout not in LAYOUTS:
-            raise ValueError("unknown obs_layout %r" % (self.obs_layout,))
+            raise ValueError(f"unknown obs_layout {self.obs_layout!r}")
         if self.obs_range < 1 or self.obs_range % 2 != 1:
             raise ValueError("obs_range must be odd and positive")
 
@@ -166,7 +174,7 @@ class ReferencePursuit:
         return bool(self.obstacles[x, y])
 
     def moved(self, x, y, action):
-        """Position after applying ``action`` at (x, y): stays put if the target is off-map or blocked."""
+        """Position after ``action`` from (x, y); stays put if the target is off-map or blocked."""
         dx, dy = ACTION_DELTAS[action]
         nx = x + dx
         ny = y + dy
@@ -214,7 +222,7 @@ class ReferencePursuit:
                 continue
             action = int(evader_actions[e])
             if not 0 <= action <= 4:
-                raise ValueError("evader action out of range: %r" % (action,))
+                raise ValueError(f"evader action out of range: {action!r}")
             x, y = self.moved(int(self.evader_xy[e, 0]), int(self.evader_xy[e, 1]), action)
             self.evader_xy[e, 0] = x
             self.evader_xy[e, 1] = y
@@ -222,7 +230,7 @@ class ReferencePursuit:
     # ---------------------------------------------------------------- capture
 
     def surround_need(self, x, y):
-        """Number of neighbour cells that must hold a pursuer for an evader at (x, y) to be caught."""
+        """Neighbour cells that must hold a pursuer for an evader at (x, y) to be caught."""
         need = 4
         if x == 0 or x == self.x_size - 1:
             need -= 1
@@ -236,7 +244,7 @@ class ReferencePursuit:
             if not self.is_obstacle(nx, ny):
                 continue
             if self.surround_border_quirk and not (nx > 0 and ny > 0):
-                continue   # quirk: obstacles at x == 0 or y == 0 are not discounted
+                continue  # quirk: obstacles at x == 0 or y == 0 are not discounted
             need -= 1
         return need
 
@@ -268,7 +276,10 @@ class ReferencePursuit:
                 if occupied == need:
                     captured.append(e)
                     for k in range(self.n_pursuers):
-                        if (int(self.pursuer_xy[k, 0]), int(self.pursuer_xy[k, 1])) in occupied_cells:
+                        if (
+                            int(self.pursuer_xy[k, 0]),
+                            int(self.pursuer_xy[k, 1]),
+                        ) in occupied_cells:
                             capturer[k] = True
             else:
                 on_cell = self.pursuers_on(ex, ey)
@@ -295,7 +306,7 @@ class ReferencePursuit:
             return c * R * R + wx * R + wy
         if self.obs_layout == "image_xy":
             return (wx * R + wy) * C + c
-        return (wy * R + wx) * C + c   # image_yx
+        return (wy * R + wx) * C + c  # image_yx
 
     def observe(self):
         """Observations of all pursuers on the current configuration, float32 (n_p, obs_dim).
@@ -358,7 +369,7 @@ class ReferencePursuit:
         for k in range(n_p):
             a = int(actions[k])
             if not 0 <= a <= 4:
-                raise ValueError("pursuer action out of range: %r" % (a,))
+                raise ValueError(f"pursuer action out of range: {a!r}")
             pursuer_actions.append(a)
 
         local = np.zeros(n_p, dtype=np.float64)
