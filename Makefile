@@ -22,12 +22,13 @@ bench: all
 
 # ASan + UBSan build of the kernels, then the env tests under it (Python itself is not
 # instrumented, so the sanitizer runtime is preloaded and leak checks are left off).
+# The normal build is restored whatever the outcome.
 sanitize: clean
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
 	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-	$(PYTHON) -m pytest tests -k "not learner" -p no:cacheprovider
-	$(MAKE) clean all
+	$(PYTHON) -m pytest tests -p no:cacheprovider; status=$$?; \
+	$(MAKE) clean all && exit $$status
 
 clean:
 	rm -rf build madrl_fast/_madrl*.so madrl_fast/_madrl.cpp *.egg-info

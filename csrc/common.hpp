@@ -115,8 +115,16 @@ class Rng {
 
 // ------------------------------------------------------------------------- worker pool ---
 
+inline void CpuRelax() {
+#if defined(__x86_64__) || defined(__i386__)
+  __builtin_ia32_pause();
+#endif
+}
+
 // Splits [0, n) into one contiguous chunk per thread and runs them; the caller's thread takes
 // chunk 0.  Each item must touch only its own state, so results never depend on the split.
+// Workers and the caller spin briefly before blocking: a step of a small batch takes tens of
+// microseconds, about what a futex wake-up costs.
 class WorkerPool {
  public:
   explicit WorkerPool(int num_threads) {
@@ -126,7 +134,7 @@ class WorkerPool {
     {
       std::lock_guard<std::mutex> lock(mutex_);
       stopping_ = true;
-      ++generation_;
+      generation_.fetch_add(1, std::memory_order_release);
     }
     wake_.notify_all();
     for (std::thread& w : workers_) w.join();
@@ -143,23 +151,29 @@ class WorkerPool {
       body(0, n);
       return;
     }
+    body_ = &body;
+    n_items_ = n;
+    error_ = nullptr;
+    pending_.store(static_cast<int>(workers_.size()), std::memory_order_relaxed);
     {
+      // Under the lock, so that a worker about to sleep cannot miss the new generation.
       std::lock_guard<std::mutex> lock(mutex_);
-      body_ = &body;
-      n_items_ = n;
-      pending_ = static_cast<int>(workers_.size());
-      error_ = nullptr;
-      ++generation_;
+      generation_.fetch_add(1, std::memory_order_release);
     }
     wake_.notify_all();
     RunChunk(0);
-    std::unique_lock<std::mutex> lock(mutex_);
-    done_.wait(lock, [this] { return pending_ == 0; });
+    for (int s = 0; s < kSpins && pending_.load(std::memory_order_acquire) != 0; ++s) CpuRelax();
+    if (pending_.load(std::memory_order_acquire) != 0) {
+      std::unique_lock<std::mutex> lock(mutex_);
+      done_.wait(lock, [this] { return pending_.load(std::memory_order_acquire) == 0; });
+    }
     body_ = nullptr;
     if (error_) std::rethrow_exception(error_);
   }
 
  private:
+  static constexpr int kSpins = 20000;  // about 100 microseconds of pause instructions
+
   void RunChunk(int t) {
     const int threads = num_threads();
     const int begin = static_cast<int>(static_cast<int64_t>(n_items_) * t / threads);
@@ -171,19 +185,30 @@ class WorkerPool {
       if (!error_) error_ = std::current_exception();
     }
   }
+
+  uint64_t WaitForGeneration(uint64_t seen) {
+    for (int s = 0; s < kSpins; ++s) {
+      const uint64_t g = generation_.load(std::memory_order_acquire);
+      if (g != seen) return g;
+      CpuRelax();
+    }
+    std::unique_lock<std::mutex> lock(mutex_);
+    wake_.wait(lock, [&] { return generation_.load(std::memory_order_acquire) != seen; });
+    return generation_.load(std::memory_order_acquire);
+  }
+
   void Loop(int t) {
     uint64_t seen = 0;
     for (;;) {
+      seen = WaitForGeneration(seen);
       {
-        std::unique_lock<std::mutex> lock(mutex_);
-        wake_.wait(lock, [&] { return generation_ != seen; });
-        seen = generation_;
+        std::lock_guard<std::mutex> lock(mutex_);
         if (stopping_) return;
       }
       RunChunk(t);
-      {
+      if (pending_.fetch_sub(1, std::memory_order_acq_rel) == 1) {
         std::lock_guard<std::mutex> lock(mutex_);
-        if (--pending_ == 0) done_.notify_one();
+        done_.notify_one();
       }
     }
   }
@@ -194,8 +219,8 @@ class WorkerPool {
   std::condition_variable done_;
   const std::function<void(int, int)>* body_ = nullptr;
   int n_items_ = 0;
-  int pending_ = 0;
-  uint64_t generation_ = 0;
+  std::atomic<int> pending_{0};
+  std::atomic<uint64_t> generation_{0};
   bool stopping_ = false;
   std::exception_ptr error_;
 };

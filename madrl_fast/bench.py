@@ -73,27 +73,9 @@ def _pursuit_pettingzoo(cfg: Any) -> tuple[Any, dict[str, Any]]:
         from pettingzoo.sisl import pursuit_v5
     except (ImportError, gym.error.Error) as exc:  # sisl raises DependencyNotInstalled
         raise ImportError(f"pettingzoo.sisl.pursuit_v5 is not importable ({exc})") from exc
-    if cfg.map_kind != "rectangle":
-        raise ValueError(f"PettingZoo's pursuit has no map_kind={cfg.map_kind!r}")
-    kwargs = {
-        name: getattr(cfg, name)
-        for name in (
-            "x_size",
-            "y_size",
-            "n_pursuers",
-            "n_evaders",
-            "obs_range",
-            "n_catch",
-            "surround",
-            "max_cycles",
-            "freeze_evaders",
-            "tag_reward",
-            "catch_reward",
-            "urgency_reward",
-            "constraint_window",
-        )
-    }
-    kwargs["shared_reward"] = cfg.local_ratio < 0.5  # PettingZoo only has local_ratio 0 or 1
+    from madrl_fast.envs.pursuit import pettingzoo_kwargs
+
+    kwargs = pettingzoo_kwargs(cfg)
     return pursuit_v5.parallel_env(render_mode=None, **kwargs), kwargs
 
 

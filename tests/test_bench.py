@@ -14,6 +14,12 @@ import numpy as np
 import pytest
 
 from madrl_fast import bench
+from madrl_fast.envs.pursuit import PETTINGZOO_OPTIONS
+
+# PettingZoo warns about its own module layout on import; not ours to act on.
+pytestmark = pytest.mark.filterwarnings(
+    "ignore:The old environment creation API:DeprecationWarning"
+)
 
 TINY = ["--quick", "--seconds", "0.01", "--warmup", "1"]
 
@@ -89,8 +95,9 @@ def test_preset_pettingzoo() -> None:
     _check_measurement(r["sweep"][0], 2, 1)
 
 
-@pytest.mark.skipif(not _pettingzoo_importable(), reason="pettingzoo[sisl] not importable")
 def test_vs_pettingzoo_reports_ratios() -> None:
+    if not _pettingzoo_importable():  # checked here, not at collection, so the filter applies
+        pytest.skip("pettingzoo[sisl] not importable")
     argv = [
         "pursuit",
         *TINY,
@@ -110,16 +117,7 @@ def test_vs_pettingzoo_reports_ratios() -> None:
     r = bench.run(argv)
     pz = r["pettingzoo"]
     assert pz["agent_steps_per_s"] > 0 and pz["steps"] >= 1
-    for name in (
-        "x_size",
-        "y_size",
-        "n_pursuers",
-        "n_evaders",
-        "obs_range",
-        "n_catch",
-        "surround",
-        "max_cycles",
-    ):
+    for name in PETTINGZOO_OPTIONS:
         assert pz["kwargs"][name] == r["config"][name], name
     assert pz["ratio"]["best"] > 0 and pz["ratio"]["num_envs_1"] > 0
     # The sweep ran on two threads only, so the one-thread numbers were measured on the side.

@@ -24,28 +24,14 @@ pursuit_v5 = pytest.importorskip("pettingzoo.sisl.pursuit_v5")
 
 from pettingzoo.sisl.pursuit.utils.controllers import SingleActionPolicy  # noqa: E402
 
-from madrl_fast.envs.pursuit import PursuitEnv, PursuitState  # noqa: E402
+from madrl_fast.envs.pursuit import PETTINGZOO_OPTIONS, PursuitEnv, PursuitState  # noqa: E402
 
 # (dx, dy) -> our action index (0 = -x, 1 = +x, 2 = +y, 3 = -y, 4 = stay).
 MOVE_TO_ACTION = {(-1, 0): 0, (1, 0): 1, (0, 1): 2, (0, -1): 3, (0, 0): 4}
 DELTAS = np.array([(-1, 0), (1, 0), (0, 1), (0, -1), (0, 0)])
 
 # Options understood by both PettingZoo's Pursuit and our PursuitConfig (same names).
-SHARED_KEYS = (
-    "x_size",
-    "y_size",
-    "n_pursuers",
-    "n_evaders",
-    "obs_range",
-    "n_catch",
-    "max_cycles",
-    "surround",
-    "shared_reward",
-    "tag_reward",
-    "catch_reward",
-    "urgency_reward",
-    "constraint_window",
-)
+SHARED_KEYS = (*PETTINGZOO_OPTIONS, "shared_reward")
 
 
 def border_map(x_size: int, y_size: int) -> np.ndarray:

@@ -123,17 +123,20 @@ class VecEnv:
         if not 0 <= index < self.num_envs:
             raise IndexError(f"index must be in [0, {self.num_envs}), got {index}")
 
-    def _discrete_actions(self, actions: Any, out: np.ndarray, n: int) -> np.ndarray:
-        """Validates a (num_envs, num_agents) integer action batch and copies it into ``out``."""
+    @staticmethod
+    def _discrete_actions(
+        actions: Any, out: np.ndarray, n: int, name: str = "actions"
+    ) -> np.ndarray:
+        """Validates an integer batch shaped like ``out`` with values in [0, n); copies it in."""
         actions = np.asarray(actions)
-        expected = (self.num_envs, self.num_agents)
-        if actions.shape != expected:
-            raise ValueError(f"actions must have shape {expected}, got {actions.shape}")
+        if actions.shape != out.shape:
+            raise ValueError(f"{name} must have shape {out.shape}, got {actions.shape}")
         if actions.dtype.kind not in "iu":
-            raise TypeError(f"actions must be an integer array, got dtype {actions.dtype}")
-        if actions.size and (actions.min() < 0 or actions.max() >= n):
+            raise TypeError(f"{name} must be an integer array, got dtype {actions.dtype}")
+        # One pass: viewed as unsigned, negative values become huge and fail the same test.
+        if actions.size and actions.view(f"u{actions.dtype.itemsize}").max() >= n:
             raise ValueError(
-                f"actions must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
+                f"{name} must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
             )
         np.copyto(out, actions, casting="unsafe")
         return out

@@ -261,6 +261,35 @@ def resolve_config(
     return cfg, user_map
 
 
+# Options that PettingZoo's pursuit_v5 takes under the same names.
+PETTINGZOO_OPTIONS = (
+    "x_size",
+    "y_size",
+    "n_pursuers",
+    "n_evaders",
+    "obs_range",
+    "n_catch",
+    "max_cycles",
+    "surround",
+    "freeze_evaders",
+    "tag_reward",
+    "catch_reward",
+    "urgency_reward",
+    "constraint_window",
+)
+
+
+def pettingzoo_kwargs(cfg: PursuitConfig) -> dict[str, Any]:
+    """Keyword arguments building PettingZoo's pursuit_v5 with the same configuration."""
+    if cfg.map_kind != "rectangle":
+        raise ValueError(f"PettingZoo's pursuit has no map_kind={cfg.map_kind!r}")
+    if cfg.local_ratio not in (0.0, 1.0):
+        raise ValueError(f"PettingZoo's pursuit has no local_ratio={cfg.local_ratio} (0 or 1)")
+    kwargs = {name: getattr(cfg, name) for name in PETTINGZOO_OPTIONS}
+    kwargs["shared_reward"] = cfg.local_ratio == 0.0
+    return kwargs
+
+
 def to_struct(cfg: PursuitConfig, num_envs: int, num_threads: int, seed: int):
     """The C config struct for a validated config (field for field, enums as integers)."""
     c = ffi.new("MadrlPursuitConfig *")
@@ -387,7 +416,9 @@ class PursuitEnv(VecEnv):
         if self.config.external_evaders:
             if evader_actions is None:
                 raise ValueError("evader_actions is required when external_evaders is set")
-            self._check_evader_actions(evader_actions)
+            self._discrete_actions(
+                evader_actions, self._evader_actions, NUM_ACTIONS, "evader_actions"
+            )
             evader_ptr = self._evader_ptr
         elif evader_actions is not None:
             raise ValueError("evader_actions is only accepted when external_evaders is set")
@@ -405,17 +436,6 @@ class PursuitEnv(VecEnv):
             "captures": self._captures,
         }
         return self._obs, self._rewards, terminated, truncated, info
-
-    def _check_evader_actions(self, evader_actions: Any) -> None:
-        ev = np.asarray(evader_actions)
-        expected = self._evader_actions.shape
-        if ev.shape != expected:
-            raise ValueError(f"evader_actions must have shape {expected}, got {ev.shape}")
-        if ev.dtype.kind not in "iu":
-            raise TypeError(f"evader_actions must be an integer array, got dtype {ev.dtype}")
-        if ev.size and (ev.min() < 0 or ev.max() >= NUM_ACTIONS):
-            raise ValueError(f"evader_actions must be in [0, {NUM_ACTIONS - 1}]")
-        np.copyto(self._evader_actions, ev, casting="unsafe")
 
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)
