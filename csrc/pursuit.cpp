@@ -24,6 +24,8 @@ constexpr int kDy[kNumActions] = {0, 0, 1, -1, 0};
 constexpr int kNumMoves = 4;           // the four displacements that are not "stay"
 constexpr int kSpawnTries = 1000;      // rejection-sampling budget before enumerating cells
 constexpr int kRandomMapTries = 100;   // redraws of a random map lacking free cells
+// Observation channels.
+constexpr int kObstacles = 0, kPursuers = 1, kEvaders = 2, kChannels = 3;
 
 // A rectangle in normalised map coordinates: centre and side lengths.
 struct NormRect {
@@ -106,6 +108,7 @@ class PursuitWorld {
         range_(cfg.obs_range),
         half_(cfg.obs_range / 2),
         border_(std::max(half_, 1)),
+        pad_xs_(cfg.x_size + 2 * border_),
         pad_ys_(cfg.y_size + 2 * border_),
         obs_dim_(ObsDim(cfg)),
         obstacle_(static_cast<size_t>(xs_) * ys_, 0),
@@ -113,9 +116,6 @@ class PursuitWorld {
         ecount_(obstacle_.size(), 0),
         mark_(obstacle_.size(), 0),
         need_(obstacle_.size(), 0),
-        obstacle_pad_(static_cast<size_t>(xs_ + 2 * border_) * pad_ys_, 0.0f),
-        pursuer_pad_(obstacle_pad_.size(), 0.0f),
-        evader_pad_(obstacle_pad_.size(), 0.0f),
         pursuer_xy_(2 * n_p_, 0),
         evader_xy_(2 * n_e_, 0),
         alive_(n_e_, 0),
@@ -125,21 +125,24 @@ class PursuitWorld {
         ep_local_(n_p_, 0.0) {
     marked_.reserve(obstacle_.size());
     candidates_.reserve(obstacle_.size());
+    const size_t pad_cells = static_cast<size_t>(pad_xs_) * pad_ys_;
+    for (std::vector<float>& plane : planes_) plane.assign(pad_cells, 0.0f);
+    // Image layouts of 3 channels copy whole window rows from an interleaved image kept in the
+    // layout's axis order; the id channel and the stale quirk take the per-cell path instead.
+    const bool image = cfg.obs_layout != MADRL_PURSUIT_OBS_VECTOR;
+    if (image && ObsChannels(cfg) == kChannels && !cfg.stale_out_of_map_obs)
+      interleaved_.assign(pad_cells * kChannels, 0.0f);
   }
 
   void Seed(uint64_t seed, uint64_t index) { rng_.Seed(seed, index); }
 
   void Reset() {
     BuildMap();
-    std::fill(pcount_.begin(), pcount_.end(), 0);
-    std::fill(ecount_.begin(), ecount_.end(), 0);
-    std::fill(pursuer_pad_.begin(), pursuer_pad_.end(), 0.0f);
-    std::fill(evader_pad_.begin(), evader_pad_.end(), 0.0f);
+    ClearCounts();
     DrawSpawnWindow();
-    for (int i = 0; i < n_p_; ++i)
-      Spawn(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], &pursuer_xy_[2 * i + 1]);
+    for (int i = 0; i < n_p_; ++i) Spawn(kPursuers, &pursuer_xy_[2 * i], &pursuer_xy_[2 * i + 1]);
     for (int j = 0; j < n_e_; ++j) {
-      Spawn(&ecount_, &evader_pad_, &evader_xy_[2 * j], &evader_xy_[2 * j + 1]);
+      Spawn(kEvaders, &evader_xy_[2 * j], &evader_xy_[2 * j + 1]);
       alive_[j] = 1;
     }
     n_alive_ = n_e_;
@@ -234,16 +237,13 @@ class PursuitWorld {
     BuildObstaclePad();
     std::copy(s.pursuer_xy, s.pursuer_xy + 2 * n_p_, pursuer_xy_.begin());
     std::copy(s.evader_xy, s.evader_xy + 2 * n_e_, evader_xy_.begin());
-    std::fill(pcount_.begin(), pcount_.end(), 0);
-    std::fill(ecount_.begin(), ecount_.end(), 0);
-    std::fill(pursuer_pad_.begin(), pursuer_pad_.end(), 0.0f);
-    std::fill(evader_pad_.begin(), evader_pad_.end(), 0.0f);
+    ClearCounts();
     n_alive_ = 0;
-    for (int i = 0; i < n_p_; ++i) AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], +1);
+    for (int i = 0; i < n_p_; ++i) AddCount(kPursuers, &pursuer_xy_[2 * i], +1);
     for (int j = 0; j < n_e_; ++j) {
       alive_[j] = s.evader_alive[j] ? 1 : 0;
       if (alive_[j]) {
-        AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], +1);
+        AddCount(kEvaders, &evader_xy_[2 * j], +1);
         ++n_alive_;
       }
     }
@@ -274,12 +274,36 @@ class PursuitWorld {
     ep_captures_ = 0;
   }
 
+  std::vector<int32_t>& Counts(int channel) { return channel == kPursuers ? pcount_ : ecount_; }
+
+  // Index of padded cell (x, y) in the interleaved image, in the layout's axis order.
+  size_t InterleavedIndex(int x, int y) const {
+    const bool x_major = cfg_.obs_layout == MADRL_PURSUIT_OBS_IMAGE_XY;
+    return kChannels * static_cast<size_t>(x_major ? x * pad_ys_ + y : y * pad_xs_ + x);
+  }
+
+  // Writes one channel of padded cell (x, y) to its plane and to the interleaved image.
+  void SetPixel(int channel, int x, int y, float value) {
+    planes_[channel][static_cast<size_t>(x) * pad_ys_ + y] = value;
+    if (!interleaved_.empty()) interleaved_[InterleavedIndex(x, y) + channel] = value;
+  }
+
+  void ClearCounts() {
+    std::fill(pcount_.begin(), pcount_.end(), 0);
+    std::fill(ecount_.begin(), ecount_.end(), 0);
+    for (int x = 0; x < pad_xs_; ++x)
+      for (int y = 0; y < pad_ys_; ++y) {
+        SetPixel(kPursuers, x, y, 0.0f);
+        SetPixel(kEvaders, x, y, 0.0f);
+      }
+  }
+
   // Keeps an occupancy count and its padded float image (count / layer_norm) in step.
-  void AddCount(std::vector<int32_t>* count, std::vector<float>* pad, const int32_t* xy,
-                int delta) {
+  void AddCount(int channel, const int32_t* xy, int delta) {
+    std::vector<int32_t>& count = Counts(channel);
     const int cell = Cell(xy[0], xy[1]);
-    (*count)[cell] += delta;
-    (*pad)[PadCell(xy[0], xy[1])] = CountValue((*count)[cell]);
+    count[cell] += delta;
+    SetPixel(channel, xy[0] + border_, xy[1] + border_, CountValue(count[cell]));
   }
 
   void BuildMap() {
@@ -309,12 +333,14 @@ class PursuitWorld {
   // Everything derived from the map alone: the channel-0 image (obstacle_value on obstacles and
   // on the padding outside the map) and each cell's surround requirement.
   void BuildObstaclePad() {
-    std::fill(obstacle_pad_.begin(), obstacle_pad_.end(), cfg_.obstacle_value);
-    for (int x = 0; x < xs_; ++x)
-      for (int y = 0; y < ys_; ++y) {
-        obstacle_pad_[PadCell(x, y)] = obstacle_[Cell(x, y)] ? cfg_.obstacle_value : 0.0f;
-        need_[Cell(x, y)] = static_cast<int8_t>(SurroundNeed(x, y));
+    for (int x = 0; x < pad_xs_; ++x)
+      for (int y = 0; y < pad_ys_; ++y) {
+        const int mx = x - border_, my = y - border_;
+        const bool blocked = !InMap(mx, my) || obstacle_[Cell(mx, my)];
+        SetPixel(kObstacles, x, y, blocked ? cfg_.obstacle_value : 0.0f);
       }
+    for (int x = 0; x < xs_; ++x)
+      for (int y = 0; y < ys_; ++y) need_[Cell(x, y)] = static_cast<int8_t>(SurroundNeed(x, y));
   }
 
   // need(e): in-map neighbour cells that are not obstacles.  Quirk (both REF and MNT): the
@@ -355,14 +381,14 @@ class PursuitWorld {
   // Uniform cell in the spawn window that is free (and, under the non-adjacent rule, away from
   // the group).  Rejection sampling as the spec describes; if that fails, enumerate the window,
   // then relax the adjacency rule, then widen to the whole map, so reset can never hang.
-  void Spawn(std::vector<int32_t>* group, std::vector<float>* pad, int32_t* out_x,
-             int32_t* out_y) {
+  void Spawn(int channel, int32_t* out_x, int32_t* out_y) {
+    const std::vector<int32_t>& group = Counts(channel);
     const bool spread = cfg_.spawn_rule == MADRL_PURSUIT_SPAWN_NON_ADJACENT;
     const int wx = win_x1_ - win_x0_, wy = win_y1_ - win_y0_;
     for (int t = 0; t < kSpawnTries; ++t) {
       const int x = win_x0_ + static_cast<int>(rng_.Below(wx));
       const int y = win_y0_ + static_cast<int>(rng_.Below(wy));
-      if (SpawnOk(*group, x, y, spread)) return Place(group, pad, x, y, out_x, out_y);
+      if (SpawnOk(group, x, y, spread)) return Place(channel, x, y, out_x, out_y);
     }
     const int fallbacks[3][5] = {{win_x0_, win_x1_, win_y0_, win_y1_, spread},
                                  {win_x0_, win_x1_, win_y0_, win_y1_, 0},
@@ -371,21 +397,20 @@ class PursuitWorld {
       candidates_.clear();
       for (int x = f[0]; x < f[1]; ++x)
         for (int y = f[2]; y < f[3]; ++y)
-          if (SpawnOk(*group, x, y, f[4] != 0)) candidates_.push_back(Cell(x, y));
+          if (SpawnOk(group, x, y, f[4] != 0)) candidates_.push_back(Cell(x, y));
       if (!candidates_.empty()) {
         const int c = candidates_[rng_.Below(static_cast<uint32_t>(candidates_.size()))];
-        return Place(group, pad, c / ys_, c % ys_, out_x, out_y);
+        return Place(channel, c / ys_, c % ys_, out_x, out_y);
       }
     }
     throw Error(MADRL_ERR_STATE, "no free cell left to spawn an agent");
   }
 
-  void Place(std::vector<int32_t>* group, std::vector<float>* pad, int x, int y, int32_t* out_x,
-             int32_t* out_y) {
+  void Place(int channel, int x, int y, int32_t* out_x, int32_t* out_y) {
     *out_x = x;
     *out_y = y;
     const int32_t xy[2] = {x, y};
-    AddCount(group, pad, xy, +1);
+    AddCount(channel, xy, +1);
   }
 
   // Evaders on the 4 neighbour cells, coordinates clamped into the map (so a border pursuer
@@ -411,10 +436,10 @@ class PursuitWorld {
   void MovePursuer(int i, int action) {
     int nx, ny;
     if (!Target(&pursuer_xy_[2 * i], action, &nx, &ny)) return;
-    AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], -1);
+    AddCount(kPursuers, &pursuer_xy_[2 * i], -1);
     pursuer_xy_[2 * i] = nx;
     pursuer_xy_[2 * i + 1] = ny;
-    AddCount(&pcount_, &pursuer_pad_, &pursuer_xy_[2 * i], +1);
+    AddCount(kPursuers, &pursuer_xy_[2 * i], +1);
   }
 
   void MoveEvaders(const int32_t* external) {
@@ -427,10 +452,10 @@ class PursuitWorld {
         action = static_cast<int>(rng_.Below(kNumActions));
       int nx, ny;
       if (!Target(&evader_xy_[2 * j], action, &nx, &ny)) continue;
-      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], -1);
+      AddCount(kEvaders, &evader_xy_[2 * j], -1);
       evader_xy_[2 * j] = nx;
       evader_xy_[2 * j + 1] = ny;
-      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], +1);
+      AddCount(kEvaders, &evader_xy_[2 * j], +1);
     }
   }
 
@@ -439,7 +464,7 @@ class PursuitWorld {
   bool SurroundCaptured(int x, int y) {
     // The padded pursuer image is > 0 exactly where a pursuer stands and 0 outside the map,
     // so the four neighbours need no bounds tests.
-    const float* p = pursuer_pad_.data() + PadCell(x, y);
+    const float* p = planes_[kPursuers].data() + PadCell(x, y);
     const int occupied = (p[-pad_ys_] > 0) + (p[pad_ys_] > 0) + (p[-1] > 0) + (p[1] > 0);
     if (occupied != need_[Cell(x, y)]) return false;
     for (int d = 0; d < kNumMoves; ++d) {
@@ -472,7 +497,7 @@ class PursuitWorld {
       alive_[j] = 0;
       --n_alive_;
       ++captures;
-      AddCount(&ecount_, &evader_pad_, &evader_xy_[2 * j], -1);
+      AddCount(kEvaders, &evader_xy_[2 * j], -1);
     }
     for (int i = 0; i < n_p_; ++i) capturer_[i] = mark_[PursuerCell(i)];
     for (int cell : marked_) mark_[cell] = 0;
@@ -494,28 +519,37 @@ class PursuitWorld {
 
   void ObserveOne(int i, float* out) const {
     const int px = pursuer_xy_[2 * i], py = pursuer_xy_[2 * i + 1];
-    const float* grids[3] = {obstacle_pad_.data(), pursuer_pad_.data(), evader_pad_.data()};
     const float id = static_cast<float>(static_cast<double>(i) / n_p_);
     const int channels = ObsChannels(cfg_);
     // The window's cell (wx, wy) is map cell (px - half + wx, py - half + wy), which is padded
-    // cell (px + shift + wx, py + shift + wy).
-    const int shift = border_ - half_;
+    // cell (x0 + wx, y0 + wy).
+    const int x0 = px + border_ - half_, y0 = py + border_ - half_;
+    if (!interleaved_.empty()) {  // a window row (fixed x or y) is contiguous in the image
+      const size_t row = sizeof(float) * kChannels * range_;
+      const bool x_major = cfg_.obs_layout == MADRL_PURSUIT_OBS_IMAGE_XY;
+      for (int w = 0; w < range_; ++w)
+        std::memcpy(out + w * kChannels * range_,
+                    &interleaved_[x_major ? InterleavedIndex(x0 + w, y0)
+                                          : InterleavedIndex(x0, y0 + w)],
+                    row);
+      return;
+    }
     if (cfg_.obs_layout == MADRL_PURSUIT_OBS_VECTOR && !cfg_.stale_out_of_map_obs) {
-      for (int c = 0; c < 3; ++c)
+      for (int c = 0; c < kChannels; ++c)
         for (int wx = 0; wx < range_; ++wx)
           std::memcpy(out + (c * range_ + wx) * range_,
-                      grids[c] + static_cast<size_t>(px + shift + wx) * pad_ys_ + py + shift,
+                      &planes_[c][static_cast<size_t>(x0 + wx) * pad_ys_ + y0],
                       sizeof(float) * range_);
-      if (cfg_.include_id) out[3 * range_ * range_] = id;
+      if (cfg_.include_id) out[kChannels * range_ * range_] = id;
       return;
     }
     for (int wx = 0; wx < range_; ++wx)
       for (int wy = 0; wy < range_; ++wy) {
-        const size_t pad = static_cast<size_t>(px + shift + wx) * pad_ys_ + py + shift + wy;
+        const size_t pad = static_cast<size_t>(x0 + wx) * pad_ys_ + y0 + wy;
         // REF quirk: counts of window cells outside the map keep their previous values.
         const bool stale = cfg_.stale_out_of_map_obs && !InMap(px - half_ + wx, py - half_ + wy);
-        for (int c = 0; c < 3; ++c)
-          if (c == 0 || !stale) out[ObsIndex(c, wx, wy, channels)] = grids[c][pad];
+        for (int c = 0; c < kChannels; ++c)
+          if (c == kObstacles || !stale) out[ObsIndex(c, wx, wy, channels)] = planes_[c][pad];
         if (channels == 4)
           out[ObsIndex(3, wx, wy, channels)] = (wx == half_ && wy == half_) ? id : 0.0f;
       }
@@ -527,14 +561,15 @@ class PursuitWorld {
   const std::vector<uint8_t>& base_map_;
   const int xs_, ys_, n_p_, n_e_, range_, half_;
   const int border_;  // padding around the map: the window half-width, at least 1
-  const int pad_ys_, obs_dim_;
+  const int pad_xs_, pad_ys_, obs_dim_;
   Rng rng_;
   std::vector<uint8_t> obstacle_;       // [xs * ys], index x * ys + y
   std::vector<int32_t> pcount_, ecount_;  // agents per cell
   std::vector<uint8_t> mark_;           // capture cells of the current step
   std::vector<int8_t> need_;            // surround requirement per cell (depends on the map)
   std::vector<int> marked_, candidates_;  // preallocated scratch lists
-  std::vector<float> obstacle_pad_, pursuer_pad_, evader_pad_;  // padded channel images
+  std::vector<float> planes_[kChannels];  // padded channel images, index x * pad_ys + y
+  std::vector<float> interleaved_;        // padded (cell, channel) image for image layouts
   std::vector<int32_t> pursuer_xy_, evader_xy_;
   std::vector<uint8_t> alive_;
   int n_alive_ = 0;

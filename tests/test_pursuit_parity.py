@@ -44,6 +44,16 @@ CASES = {
         obs_range=5,
         obs_layout="image_xy",
     ),
+    "paper-rect-image-xy": dict(
+        preset="paper",
+        x_size=9,
+        y_size=6,
+        n_pursuers=5,
+        n_evaders=3,
+        obs_range=5,
+        obs_layout="image_xy",
+        include_id=False,
+    ),
     "paper-random-stale": dict(
         preset="paper",
         map_kind="random",
