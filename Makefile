@@ -4,7 +4,7 @@ DEB_PACKAGES := g++ libbox2d-dev libeigen3-dev
 # libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
 SAN_PRELOAD = $(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)
 
-.PHONY: all deps test bench sanitize clean
+.PHONY: all deps test bench sanitize tsan clean
 
 all:
 	$(PYTHON) setup.py -q build_ext --inplace
@@ -29,6 +29,13 @@ sanitize: clean
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	$(PYTHON) -m pytest tests -p no:cacheprovider; status=$$?; \
 	$(MAKE) clean all && exit $$status
+
+# ThreadSanitizer on a small C++ driver (Python cannot host TSan): races in the worker pool.
+tsan:
+	mkdir -p build
+	g++ -std=c++17 -O1 -g -fsanitize=thread -pthread -Icsrc tests/native/tsan_pursuit.cpp \
+	  csrc/pursuit.cpp csrc/common.cpp -o build/tsan_pursuit
+	TSAN_OPTIONS=halt_on_error=1 build/tsan_pursuit
 
 clean:
 	rm -rf build madrl_fast/_madrl*.so madrl_fast/_madrl.cpp *.egg-info
