@@ -159,6 +159,98 @@ int32_t madrl_pursuit_set_state(MadrlPursuit* env, int32_t env_index,
                                 const MadrlPursuitState* state, float* obs);
 /* Safe on NULL; the handle is invalid afterwards. */
 void madrl_pursuit_destroy(MadrlPursuit* env);
+
+/* ------------------------------------------------------------- Waterworld ------------------- */
+
+/* Copied at create(); see madrl_fast/envs/waterworld.py for the meaning of every field. */
+typedef struct MadrlWaterworldConfig {
+  int32_t num_envs;
+  int32_t num_threads;
+  uint64_t seed;
+  int32_t n_pursuers;
+  int32_t n_evaders;
+  int32_t n_poison;
+  int32_t n_coop;
+  int32_t n_sensors;
+  int32_t max_cycles;
+  float sensor_range;
+  float radius;
+  float obstacle_radius;
+  float obstacle_x;
+  float obstacle_y;
+  float food_reward;
+  float poison_reward;
+  float encounter_reward;
+  float control_penalty;
+  float action_scale;
+  float evader_speed;
+  float poison_speed;
+  float local_ratio;
+  uint8_t random_obstacle;
+  uint8_t speed_features;
+  uint8_t include_id;
+  uint8_t team_reward_sum;
+  uint8_t reset_advances_one_step;
+  uint8_t ref_corner_bounce;
+  uint8_t ref_sensor_radius;
+  uint8_t ref_obstacle_no_pushout;
+  uint8_t clip_actions;
+} MadrlWaterworldConfig;
+
+typedef struct MadrlWaterworldDims {
+  int32_t num_envs;
+  int32_t n_agents; /* pursuers */
+  int32_t n_evaders;
+  int32_t n_poison;
+  int32_t n_sensors;
+  int32_t obs_dim;
+} MadrlWaterworldDims;
+
+/* Output buffers of one step (row layout as above; actions are float32[N, 2]). */
+typedef struct MadrlWaterworldStepOut {
+  float* obs;                   /* [N, obs_dim] */
+  float* final_obs;             /* [N, obs_dim] */
+  float* rewards;               /* [N] local_ratio * local + (1 - local_ratio) * team */
+  uint8_t* terminated;          /* [num_envs] always 0: the task has no terminal state */
+  uint8_t* truncated;           /* [num_envs] max_cycles reached */
+  int32_t* food_caught;         /* [num_envs] this step */
+  int32_t* poison_caught;       /* [num_envs] this step */
+  float* episode_return;        /* [N] */
+  float* episode_local_return;  /* [N] */
+  float* episode_global_return; /* [num_envs] sum of the team reward */
+  int32_t* episode_length;      /* [num_envs] */
+  int32_t* episode_food;        /* [num_envs] food items caught in the episode */
+  int32_t* episode_poison;      /* [num_envs] poison items caught in the episode */
+} MadrlWaterworldStepOut;
+
+/* State of one env, caller-owned float64 arrays of (x, y) pairs: obstacle[2],
+ * pursuer_pos/vel[n_agents * 2], food_pos/vel[n_evaders * 2], poison_pos/vel[n_poison * 2]. */
+typedef struct MadrlWaterworldState {
+  double* obstacle;
+  double* pursuer_pos;
+  double* pursuer_vel;
+  double* food_pos;
+  double* food_vel;
+  double* poison_pos;
+  double* poison_vel;
+  int32_t step;
+} MadrlWaterworldState;
+
+typedef struct MadrlWaterworld MadrlWaterworld;
+
+int32_t madrl_waterworld_create(const MadrlWaterworldConfig* config, MadrlWaterworld** out);
+int32_t madrl_waterworld_dims(const MadrlWaterworld* env, MadrlWaterworldDims* out);
+int32_t madrl_waterworld_reset(MadrlWaterworld* env, int32_t reseed, uint64_t seed, float* obs);
+/* actions: float32[N, 2], finite. */
+int32_t madrl_waterworld_step(MadrlWaterworld* env, const float* actions,
+                              const MadrlWaterworldStepOut* out);
+int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int32_t env_index,
+                                   MadrlWaterworldState* state);
+/* Replaces env `env_index`'s state, zeroes its episode statistics, writes its obs rows (touch
+ * flags 0). */
+int32_t madrl_waterworld_set_state(MadrlWaterworld* env, int32_t env_index,
+                                   const MadrlWaterworldState* state, float* obs);
+void madrl_waterworld_destroy(MadrlWaterworld* env);
 // END_CDEF
 
 #ifdef __cplusplus

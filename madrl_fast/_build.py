@@ -12,7 +12,7 @@ from cffi import FFI
 
 ROOT = Path(__file__).resolve().parent.parent
 CSRC = ROOT / "csrc"
-SOURCES = ["common.cpp", "pursuit.cpp"]
+SOURCES = ["common.cpp", "pursuit.cpp", "waterworld.cpp"]
 
 
 def read_cdef(header: Path) -> str:
@@ -22,7 +22,9 @@ def read_cdef(header: Path) -> str:
 
 
 def compile_args() -> tuple[list[str], list[str]]:
+    # No FMA contraction: kernels must round exactly like the plain-Python references.
     flags = ["-std=c++17", "-fvisibility=hidden", "-pthread", "-Wall", "-Wextra"]
+    flags.append("-ffp-contract=off")
     if os.environ.get("MADRL_SANITIZE") == "1":
         san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=undefined"]
         return flags + ["-O1", "-g", "-fno-omit-frame-pointer"] + san, san

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 try:
@@ -39,6 +41,17 @@ _C_TYPES = {
     np.dtype(np.uint8): "uint8_t[]",
     np.dtype(np.int8): "int8_t[]",
 }
+
+
+def pointer_struct(ctype: str, arrays: dict[str, np.ndarray]) -> tuple[Any, list]:
+    """A new C struct whose pointer fields point into ``arrays`` (no copy), plus the cdata that
+    keep those arrays alive: the struct's fields are raw pointers, so hold both."""
+    struct = ffi.new(ctype)
+    keep = []
+    for field, array in arrays.items():
+        keep.append(pointer(array))
+        setattr(struct, field, keep[-1])
+    return struct, keep
 
 
 def pointer(array: np.ndarray):

@@ -270,6 +270,7 @@ def test_state_image_matches_get_state() -> None:
         (dict(local_ratio=1.5), ValueError, "local_ratio"),
         (dict(surround=False, n_catch=9), ValueError, "n_catch"),
         (dict(x_size=2.5), TypeError, "x_size"),
+        (dict(surround="yes"), TypeError, "surround must be a bool"),
         (dict(freeze_evaders=True, external_evaders=True), ValueError, "freeze_evaders"),
         (dict(preset="gym"), ValueError, "preset"),
         (dict(num_envs=0), ValueError, "num_envs"),

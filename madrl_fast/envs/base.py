@@ -33,6 +33,40 @@ def apply_overrides(config: Any, overrides: dict[str, Any], what: str) -> Any:
     return dataclasses.replace(config, **overrides)
 
 
+def check_int(name: str, value: Any, low: int, high: int = 2**31 - 1) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if not low <= value <= high:
+        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
+
+
+def check_float(name: str, value: Any, low: float = -np.inf, high: float = np.inf) -> None:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    if not (np.isfinite(value) and low <= value <= high):
+        raise ValueError(f"{name} must be finite and in [{low}, {high}], got {value}")
+
+
+def check_bools(cfg: Any, names: tuple[str, ...]) -> None:
+    for name in names:
+        if not isinstance(getattr(cfg, name), (bool, np.bool_)):
+            raise TypeError(f"{name} must be a bool, got {getattr(cfg, name)!r}")
+
+
+def config_struct(ctype: str, cfg: Any, enums: dict[str, dict[str, int]], **runtime: Any):
+    """The C config struct of a validated config dataclass: field for field, string options
+    mapped through ``enums``, plus the runtime fields (num_envs, num_threads, seed)."""
+    from madrl_fast._native import ffi
+
+    c = ffi.new(ctype)
+    for name, value in runtime.items():
+        setattr(c, name, value)
+    for field in dataclasses.fields(cfg):
+        value = getattr(cfg, field.name)
+        setattr(c, field.name, enums[field.name][value] if field.name in enums else value)
+    return c
+
+
 def check_seed(seed: Any) -> int | None:
     if seed is None:
         return None

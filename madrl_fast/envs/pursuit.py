@@ -58,7 +58,14 @@ import numpy as np
 from madrl_fast import _native
 from madrl_fast._native import ffi, lib
 from madrl_fast.envs import render
-from madrl_fast.envs.base import VecEnv, apply_overrides
+from madrl_fast.envs.base import (
+    VecEnv,
+    apply_overrides,
+    check_bools,
+    check_float,
+    check_int,
+    config_struct,
+)
 
 NUM_ACTIONS = 5
 MAP_KINDS = {
@@ -165,60 +172,36 @@ PRESETS: dict[str, PursuitConfig] = {
 }
 
 
-def _check_int(name: str, value: Any, low: int, high: int = 2**31 - 1) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    if not low <= value <= high:
-        raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
-
-
-def _check_float(name: str, value: Any, low: float = -np.inf, high: float = np.inf) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    if not (np.isfinite(value) and low <= value <= high):
-        raise ValueError(f"{name} must be finite and in [{low}, {high}], got {value}")
-
-
 def validate_config(cfg: PursuitConfig) -> None:
     """Raises TypeError/ValueError naming the first invalid option."""
-    _check_int("x_size", cfg.x_size, 1, 4096)
-    _check_int("y_size", cfg.y_size, 1, 4096)
-    _check_int("n_pursuers", cfg.n_pursuers, 1, 65535)
-    _check_int("n_evaders", cfg.n_evaders, 1, 65535)
-    _check_int("obs_range", cfg.obs_range, 1, 255)
+    check_int("x_size", cfg.x_size, 1, 4096)
+    check_int("y_size", cfg.y_size, 1, 4096)
+    check_int("n_pursuers", cfg.n_pursuers, 1, 65535)
+    check_int("n_evaders", cfg.n_evaders, 1, 65535)
+    check_int("obs_range", cfg.obs_range, 1, 255)
     if cfg.obs_range % 2 == 0:
         raise ValueError(f"obs_range must be odd (the window is centred), got {cfg.obs_range}")
-    _check_int("n_catch", cfg.n_catch, 1)
+    check_int("n_catch", cfg.n_catch, 1)
     if not cfg.surround and cfg.n_catch > cfg.n_pursuers:
         raise ValueError(
             f"n_catch ({cfg.n_catch}) must be <= n_pursuers ({cfg.n_pursuers}) when surround "
             "is False, or no evader can ever be caught"
         )
-    _check_int("max_cycles", cfg.max_cycles, 1)
+    check_int("max_cycles", cfg.max_cycles, 1)
     for name, table in _ENUMS.items():
         value = getattr(cfg, name)
         if value not in table:
             raise ValueError(f"{name} must be one of {sorted(table)}, got {value!r}")
     for name in ("tag_reward", "catch_reward", "urgency_reward", "obstacle_value"):
-        _check_float(name, getattr(cfg, name))
-    _check_float("local_ratio", cfg.local_ratio, 0.0, 1.0)
-    _check_float("constraint_window", cfg.constraint_window, 0.0, 1.0)
+        check_float(name, getattr(cfg, name))
+    check_float("local_ratio", cfg.local_ratio, 0.0, 1.0)
+    check_float("constraint_window", cfg.constraint_window, 0.0, 1.0)
     if cfg.constraint_window == 0:
         raise ValueError("constraint_window must be > 0")
-    _check_float("layer_norm", cfg.layer_norm, 0.0)
+    check_float("layer_norm", cfg.layer_norm, 0.0)
     if cfg.layer_norm == 0:
         raise ValueError("layer_norm must be > 0")
-    for name in (
-        "surround",
-        "include_id",
-        "freeze_evaders",
-        "external_evaders",
-        "surround_border_quirk",
-        "stale_out_of_map_obs",
-        "truncation_overrides_termination",
-    ):
-        if not isinstance(getattr(cfg, name), (bool, np.bool_)):
-            raise TypeError(f"{name} must be a bool, got {getattr(cfg, name)!r}")
+    check_bools(cfg, tuple(f.name for f in dataclasses.fields(cfg) if f.type == "bool"))
     if cfg.freeze_evaders and cfg.external_evaders:
         raise ValueError("freeze_evaders and external_evaders cannot both be set")
 
@@ -291,13 +274,10 @@ def pettingzoo_kwargs(cfg: PursuitConfig) -> dict[str, Any]:
 
 
 def to_struct(cfg: PursuitConfig, num_envs: int, num_threads: int, seed: int):
-    """The C config struct for a validated config (field for field, enums as integers)."""
-    c = ffi.new("MadrlPursuitConfig *")
-    c.num_envs, c.num_threads, c.seed = num_envs, num_threads, seed
-    for field in dataclasses.fields(cfg):
-        value = getattr(cfg, field.name)
-        setattr(c, field.name, _ENUMS[field.name][value] if field.name in _ENUMS else value)
-    return c
+    """The C config struct for a validated config."""
+    return config_struct(
+        "MadrlPursuitConfig *", cfg, _ENUMS, num_envs=num_envs, num_threads=num_threads, seed=seed
+    )
 
 
 @dataclass
@@ -329,9 +309,9 @@ class PursuitEnv(VecEnv):
     ) -> None:
         super().__init__()
         self._closed = True  # until the handle exists
-        _check_int("num_envs", num_envs, 1, 2**20)
-        _check_int("num_threads", num_threads, 1, 256)
-        _check_int("seed", seed, 0, 2**64 - 1)
+        check_int("num_envs", num_envs, 1, 2**20)
+        check_int("num_threads", num_threads, 1, 256)
+        check_int("seed", seed, 0, 2**64 - 1)
         self.config, user_map = resolve_config(preset, obstacle_map, **options)
         self.preset = preset
         cfg = self.config
@@ -369,25 +349,22 @@ class PursuitEnv(VecEnv):
         self._obs_ptr = _native.pointer(self._obs)
         self._actions_ptr = _native.pointer(self._actions)
         self._evader_ptr = _native.pointer(self._evader_actions)
-        # The struct's fields are raw pointers: keep the owning cdata alive beside it.
-        out = ffi.new("MadrlPursuitStepOut *")
-        out.obs = self._obs_ptr
-        self._out_buffers = []
-        for field, array in (
-            ("final_obs", self._final_obs),
-            ("rewards", self._rewards),
-            ("terminated", self._terminated),
-            ("truncated", self._truncated),
-            ("captures", self._captures),
-            ("episode_return", self._ep_return),
-            ("episode_local_return", self._ep_local),
-            ("episode_global_return", self._ep_global),
-            ("episode_length", self._ep_length),
-            ("episode_captures", self._ep_captures),
-        ):
-            self._out_buffers.append(_native.pointer(array))
-            setattr(out, field, self._out_buffers[-1])
-        self._out = out
+        self._out, self._out_buffers = _native.pointer_struct(
+            "MadrlPursuitStepOut *",
+            {
+                "obs": self._obs,
+                "final_obs": self._final_obs,
+                "rewards": self._rewards,
+                "terminated": self._terminated,
+                "truncated": self._truncated,
+                "captures": self._captures,
+                "episode_return": self._ep_return,
+                "episode_local_return": self._ep_local,
+                "episode_global_return": self._ep_global,
+                "episode_length": self._ep_length,
+                "episode_captures": self._ep_captures,
+            },
+        )
         self._episode = {
             "return": self._ep_return,
             "local_return": self._ep_local,
@@ -484,7 +461,7 @@ class PursuitEnv(VecEnv):
             if value.dtype.kind not in "biu":
                 raise TypeError(f"state.{name} must be integer or bool, got {value.dtype}")
             arrays[name] = np.ascontiguousarray(value, dtype=dtype)
-        _check_int("state.step", state.step, 0)
+        check_int("state.step", state.step, 0)
         s = PursuitState(step=int(state.step), **arrays)
         c, keep = self._state_struct(s)
         _native.check(lib.madrl_pursuit_set_state(self._handle, int(index), c, self._obs_ptr))
@@ -493,14 +470,10 @@ class PursuitEnv(VecEnv):
 
     @staticmethod
     def _state_struct(s: PursuitState):
-        keep = [
-            _native.pointer(s.obstacles),
-            _native.pointer(s.pursuer_xy),
-            _native.pointer(s.evader_xy),
-            _native.pointer(s.evader_alive),
-        ]
-        c = ffi.new("MadrlPursuitState *")
-        c.obstacles, c.pursuer_xy, c.evader_xy, c.evader_alive = keep
+        names = ("obstacles", "pursuer_xy", "evader_xy", "evader_alive")
+        c, keep = _native.pointer_struct(
+            "MadrlPursuitState *", {name: getattr(s, name) for name in names}
+        )
         c.step = s.step
         return c, keep
 

@@ -1,0 +1,673 @@
+// waterworld.cpp -- batched Waterworld kernel (spec section 2, the REF dynamics of the paper).
+//
+// WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
+// velocities in the unit square, its RNG and episode accumulators.  Contacts and sensing look
+// only at objects in the 3x3 neighbourhood of a uniform grid whose cells are at least one
+// sensing reach wide, and each nearby object is tested only against the rays whose angle it can
+// cover, so the cost grows with the objects actually in range.  All arithmetic is in double, in a
+// fixed order (and without FMA contraction), so the kernel matches the plain-Python reference.
+#include <algorithm>
+#include <cmath>
+#include <cstring>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "common.hpp"
+
+namespace madrl {
+namespace {
+
+constexpr double kPi = 3.14159265358979323846;
+constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
+constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
+
+struct Vec2 {
+  double x = 0.0, y = 0.0;
+};
+
+// Objects of one class (food, poison or pursuers) and their grid buckets.
+struct Group {
+  double radius = 0.0;
+  std::vector<Vec2> pos, vel;
+  std::vector<int> cell_start;  // bucket c holds items [cell_start[c], cell_start[c + 1])
+  std::vector<int> items;       // item indices sorted by cell
+  std::vector<int> cell_of;     // scratch: each item's cell
+  std::vector<int> cursor;      // scratch: next free slot per bucket
+};
+
+// Upper bound of the angle under which a disc of radius w is seen from distance d > w
+// (asin(w/d) <= tan(asin(w/d))), capped at a right angle.
+double HalfAngleBound(double w, double d) {
+  const double x = w / d;
+  return x >= 0.7 ? kPi / 2 : x / std::sqrt(1.0 - x * x);
+}
+
+// Cheap atan2 with error below 0.005 rad: only used to choose candidate rays, never as a value.
+double RoughAtan2(double y, double x) {
+  const double ax = std::fabs(x), ay = std::fabs(y);
+  if (ax == 0.0 && ay == 0.0) return 0.0;
+  const double z = std::min(ax, ay) / std::max(ax, ay);
+  double a = z * (kPi / 4 + 0.273 * (1.0 - z));
+  if (ay > ax) a = kPi / 2 - a;
+  if (x < 0) a = kPi - a;
+  return y < 0 ? -a : a;
+}
+
+int ObsDim(const MadrlWaterworldConfig& c) {
+  return (c.speed_features ? 7 : 4) * c.n_sensors + 2 + (c.include_id ? 1 : 0);
+}
+
+class WaterworldWorld {
+ public:
+  explicit WaterworldWorld(const MadrlWaterworldConfig& cfg) : cfg_(cfg) {
+    const double r = cfg.radius;
+    InitGroup(&pursuers_, cfg.n_pursuers, r);
+    InitGroup(&food_, cfg.n_evaders, 2.0 * r);
+    InitGroup(&poison_, cfg.n_poison, 0.75 * r);
+    const int k = cfg.n_sensors;
+    for (int i = 0; i < k; ++i) {
+      const double phi = 2.0 * kPi * i / k;
+      rays_.push_back({std::cos(phi), std::sin(phi)});
+    }
+    // The farthest a sensed centre can be: range + object radius along the ray, plus the ray's
+    // half-width across it.
+    const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
+    const double reach = cfg.sensor_range + 2.0 * widest + r;
+    grid_ = std::max(1, std::min(64, static_cast<int>(1.0 / reach)));
+    for (Group* g : {&pursuers_, &food_, &poison_}) {
+      g->cell_start.assign(grid_ * grid_ + 1, 0);
+      g->cursor.assign(grid_ * grid_, 0);
+    }
+    zero_actions_.assign(2 * cfg.n_pursuers, 0.0f);
+    best_s_.resize(k);
+    best_speed_.resize(k);
+    best_index_.resize(k);
+    local_.resize(cfg.n_pursuers);
+    control_.resize(cfg.n_pursuers);
+    touch_food_.resize(cfg.n_pursuers);
+    touch_poison_.resize(cfg.n_pursuers);
+    ate_.resize(cfg.n_pursuers);
+    poisoned_.resize(cfg.n_pursuers);
+    food_touches_.resize(cfg.n_evaders);
+    poison_touches_.resize(cfg.n_poison);
+    ep_return_.resize(cfg.n_pursuers);
+    ep_local_.resize(cfg.n_pursuers);
+  }
+
+  void Seed(uint64_t seed, uint64_t index) { rng_.Seed(seed, index); }
+
+  // Reset; writes the first observation into `rows`.
+  void Reset(float* rows) {
+    obstacle_ = cfg_.random_obstacle ? Vec2{rng_.Uniform(), rng_.Uniform()}
+                                     : Vec2{cfg_.obstacle_x, cfg_.obstacle_y};
+    for (int i = 0; i < cfg_.n_pursuers; ++i) {
+      pursuers_.pos[i] = Place(pursuers_.radius);
+      pursuers_.vel[i] = Vec2{};
+    }
+    // REF quirk kept: poison starts with the food speed (both default to 0.01).
+    for (Group* g : {&food_, &poison_})
+      for (size_t j = 0; j < g->pos.size(); ++j) {
+        g->pos[j] = Place(g->radius);
+        g->vel[j] = RandomVelocity(cfg_.evader_speed);
+      }
+    if (cfg_.reset_advances_one_step) {  // REF: reset returns the obs of a zero-action step
+      int food, poison;
+      Step(zero_actions_.data(), rows, &food, &poison);
+    } else {
+      Observe(rows, /*with_flags=*/false);
+    }
+    step_ = 0;
+    ClearEpisode();
+  }
+
+  // One step; writes the observation rows and reports the catches.
+  void Step(const float* actions, float* rows, int* food_caught, int* poison_caught) {
+    MovePursuers(actions);
+    for (Group* g : {&pursuers_, &food_, &poison_}) BounceOffObstacle(g);
+    for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
+    *food_caught = Contacts(food_, cfg_.n_coop, &food_touches_, &touch_food_, &ate_);
+    *poison_caught = Contacts(poison_, 1, &poison_touches_, &touch_poison_, &poisoned_);
+    Observe(rows, /*with_flags=*/true);
+    int encountered = 0;
+    for (int j = 0; j < cfg_.n_evaders; ++j) encountered += food_touches_[j] > 0;
+    Respawn(&food_, food_touches_, cfg_.n_coop, cfg_.evader_speed);
+    Respawn(&poison_, poison_touches_, 1, cfg_.poison_speed);
+    Rewards(*food_caught, *poison_caught, encountered);
+    for (Group* g : {&food_, &poison_}) MoveAndBounce(g);
+    ++step_;
+    ++ep_length_;
+    ep_food_ += *food_caught;
+    ep_poison_ += *poison_caught;
+  }
+
+  bool Truncated() const { return step_ >= cfg_.max_cycles; }
+
+  void WriteRewards(float* rewards) const {
+    for (int i = 0; i < cfg_.n_pursuers; ++i) rewards[i] = static_cast<float>(Mixed(i));
+  }
+
+  void WriteEpisode(int env, const MadrlWaterworldStepOut& out) const {
+    const int n = cfg_.n_pursuers;
+    for (int i = 0; i < n; ++i) {
+      out.episode_return[env * n + i] = static_cast<float>(ep_return_[i]);
+      out.episode_local_return[env * n + i] = static_cast<float>(ep_local_[i]);
+    }
+    out.episode_global_return[env] = static_cast<float>(ep_team_);
+    out.episode_length[env] = ep_length_;
+    out.episode_food[env] = ep_food_;
+    out.episode_poison[env] = ep_poison_;
+  }
+
+  void GetState(MadrlWaterworldState* s) const {
+    s->obstacle[0] = obstacle_.x;
+    s->obstacle[1] = obstacle_.y;
+    CopyOut(pursuers_, s->pursuer_pos, s->pursuer_vel);
+    CopyOut(food_, s->food_pos, s->food_vel);
+    CopyOut(poison_, s->poison_pos, s->poison_vel);
+    s->step = step_;
+  }
+
+  void SetState(const MadrlWaterworldState& s, float* rows) {
+    Require(s.step >= 0, "state.step must be >= 0");
+    auto finite = [](const double* v, size_t count) {
+      for (size_t k = 0; k < count; ++k)
+        if (!std::isfinite(v[k])) return false;
+      return true;
+    };
+    Require(finite(s.obstacle, 2) && finite(s.pursuer_pos, 2 * pursuers_.pos.size()) &&
+                finite(s.pursuer_vel, 2 * pursuers_.pos.size()) &&
+                finite(s.food_pos, 2 * food_.pos.size()) &&
+                finite(s.food_vel, 2 * food_.pos.size()) &&
+                finite(s.poison_pos, 2 * poison_.pos.size()) &&
+                finite(s.poison_vel, 2 * poison_.pos.size()),
+            "state arrays must be finite");
+    obstacle_ = Vec2{s.obstacle[0], s.obstacle[1]};
+    CopyIn(&pursuers_, s.pursuer_pos, s.pursuer_vel);
+    CopyIn(&food_, s.food_pos, s.food_vel);
+    CopyIn(&poison_, s.poison_pos, s.poison_vel);
+    step_ = s.step;
+    ClearEpisode();
+    for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
+    Observe(rows, /*with_flags=*/false);
+  }
+
+ private:
+  static void InitGroup(Group* g, int n, double radius) {
+    g->radius = radius;
+    g->pos.assign(n, Vec2{});
+    g->vel.assign(n, Vec2{});
+    g->items.assign(n, 0);
+    g->cell_of.assign(n, 0);
+  }
+  static void CopyOut(const Group& g, double* pos, double* vel) {
+    for (size_t j = 0; j < g.pos.size(); ++j) {
+      pos[2 * j] = g.pos[j].x;
+      pos[2 * j + 1] = g.pos[j].y;
+      vel[2 * j] = g.vel[j].x;
+      vel[2 * j + 1] = g.vel[j].y;
+    }
+  }
+  static void CopyIn(Group* g, const double* pos, const double* vel) {
+    for (size_t j = 0; j < g->pos.size(); ++j) {
+      g->pos[j] = Vec2{pos[2 * j], pos[2 * j + 1]};
+      g->vel[j] = Vec2{vel[2 * j], vel[2 * j + 1]};
+    }
+  }
+
+  double Mixed(int i) const {
+    const double ratio = cfg_.local_ratio;
+    return ratio * local_[i] + (1.0 - ratio) * team_;
+  }
+
+  void ClearEpisode() {
+    std::fill(ep_return_.begin(), ep_return_.end(), 0.0);
+    std::fill(ep_local_.begin(), ep_local_.end(), 0.0);
+    ep_team_ = 0.0;
+    ep_length_ = ep_food_ = ep_poison_ = 0;
+  }
+
+  // Uniform position whose centre is farther than 2 * radius + R_o from the obstacle centre.
+  Vec2 Place(double radius) {
+    const double clearance = 2.0 * radius + cfg_.obstacle_radius;
+    for (int t = 0; t < kPlaceTries; ++t) {
+      const double x = rng_.Uniform();
+      const double y = rng_.Uniform();
+      const double dx = x - obstacle_.x, dy = y - obstacle_.y;
+      if (std::sqrt(dx * dx + dy * dy) > clearance) return Vec2{x, y};
+    }
+    throw Error(MADRL_ERR_STATE, "could not place an object away from the obstacle");
+  }
+
+  Vec2 RandomVelocity(double speed) {
+    const double vx = (rng_.Uniform() - 0.5) * speed;
+    const double vy = (rng_.Uniform() - 0.5) * speed;
+    return Vec2{vx, vy};
+  }
+
+  // Steps 1-3: accelerate, move, pay the control penalty, stop at the walls.
+  void MovePursuers(const float* actions) {
+    const double scale = cfg_.action_scale;
+    for (int i = 0; i < cfg_.n_pursuers; ++i) {
+      double ax = actions[2 * i], ay = actions[2 * i + 1];
+      if (cfg_.clip_actions) {
+        ax = std::clamp(ax, -1.0, 1.0);
+        ay = std::clamp(ay, -1.0, 1.0);
+      }
+      const double dvx = scale * ax, dvy = scale * ay;
+      Vec2& v = pursuers_.vel[i];
+      Vec2& p = pursuers_.pos[i];
+      v.x += dvx;
+      v.y += dvy;
+      p.x += v.x;
+      p.y += v.y;
+      control_[i] = static_cast<double>(cfg_.control_penalty) * (dvx * dvx + dvy * dvy);
+      StopAtWall(&p.x, &v.x);
+      StopAtWall(&p.y, &v.y);
+    }
+  }
+  static void StopAtWall(double* p, double* v) {
+    if (*p < 0.0) {
+      *p = 0.0;
+      *v = 0.0;
+    } else if (*p > 1.0) {
+      *p = 1.0;
+      *v = 0.0;
+    }
+  }
+
+  // Step 4: objects touching the obstacle reverse (pursuers and food at half speed, poison at
+  // full speed) and, unless the REF quirk is kept, are pushed back onto its surface.
+  void BounceOffObstacle(Group* g) {
+    const double factor = g == &poison_ ? -1.0 : -0.5;
+    const double contact = g->radius + cfg_.obstacle_radius;
+    for (size_t j = 0; j < g->pos.size(); ++j) {
+      Vec2& p = g->pos[j];
+      const double dx = p.x - obstacle_.x, dy = p.y - obstacle_.y;
+      const double d = std::sqrt(dx * dx + dy * dy);
+      if (d > contact) continue;
+      g->vel[j].x *= factor;
+      g->vel[j].y *= factor;
+      if (cfg_.ref_obstacle_no_pushout) continue;
+      if (d > 0.0) {
+        p.x = obstacle_.x + dx / d * contact;
+        p.y = obstacle_.y + dy / d * contact;
+      } else {
+        p.x = obstacle_.x + contact;
+        p.y = obstacle_.y;
+      }
+    }
+  }
+
+  int CellIndex(double v) const {
+    return std::clamp(static_cast<int>(std::floor(v * grid_)), 0, grid_ - 1);
+  }
+
+  // Counting sort of a group's items into grid buckets (no allocation).
+  void BuildGrid(Group* g) {
+    std::fill(g->cell_start.begin(), g->cell_start.end(), 0);
+    const int n = static_cast<int>(g->pos.size());
+    for (int j = 0; j < n; ++j) {
+      const int c = CellIndex(g->pos[j].x) * grid_ + CellIndex(g->pos[j].y);
+      g->cell_of[j] = c;
+      ++g->cell_start[c + 1];
+    }
+    for (size_t c = 1; c < g->cell_start.size(); ++c) g->cell_start[c] += g->cell_start[c - 1];
+    std::copy(g->cell_start.begin(), g->cell_start.end() - 1, g->cursor.begin());
+    for (int j = 0; j < n; ++j) g->items[g->cursor[g->cell_of[j]]++] = j;
+  }
+
+  // Calls fn(j) for every item of `g` in the grid neighbourhood of `p`.
+  template <typename Fn>
+  void ForNear(const Group& g, const Vec2& p, Fn&& fn) const {
+    const int cx = CellIndex(p.x), cy = CellIndex(p.y);
+    for (int x = std::max(0, cx - 1); x <= std::min(grid_ - 1, cx + 1); ++x)
+      for (int y = std::max(0, cy - 1); y <= std::min(grid_ - 1, cy + 1); ++y) {
+        const int c = x * grid_ + y;
+        for (int k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) fn(g.items[k]);
+      }
+  }
+
+  bool Touches(const Vec2& pursuer, const Vec2& obj, double contact) const {
+    const double dx = obj.x - pursuer.x, dy = obj.y - pursuer.y;
+    return std::sqrt(dx * dx + dy * dy) <= contact;
+  }
+
+  // Step 5 for one object class: per-item touch counts, each pursuer's "touching any" flag and
+  // its "touching a caught item" flag.  Returns the number of caught items.
+  int Contacts(const Group& g, int needed, std::vector<int>* touches, std::vector<uint8_t>* any,
+               std::vector<uint8_t>* caught_any) {
+    const double contact = cfg_.radius + g.radius;
+    std::fill(touches->begin(), touches->end(), 0);
+    for (int i = 0; i < cfg_.n_pursuers; ++i) {
+      const Vec2& p = pursuers_.pos[i];
+      bool touching = false;
+      ForNear(g, p, [&](int j) {
+        if (Touches(p, g.pos[j], contact)) {
+          ++(*touches)[j];
+          touching = true;
+        }
+      });
+      (*any)[i] = touching;
+    }
+    int caught = 0;
+    for (int c : *touches) caught += c >= needed;
+    for (int i = 0; i < cfg_.n_pursuers; ++i) {
+      const Vec2& p = pursuers_.pos[i];
+      bool ate = false;
+      if ((*any)[i])
+        ForNear(g, p, [&](int j) {
+          ate = ate || ((*touches)[j] >= needed && Touches(p, g.pos[j], contact));
+        });
+      (*caught_any)[i] = ate;
+    }
+    return caught;
+  }
+
+  // Step 7: caught items get new positions and velocities, in index order.
+  void Respawn(Group* g, const std::vector<int>& touches, int needed, double speed) {
+    for (size_t j = 0; j < g->pos.size(); ++j) {
+      if (touches[j] < needed) continue;
+      g->pos[j] = Place(g->radius);
+      g->vel[j] = RandomVelocity(speed);
+    }
+  }
+
+  // Step 9: local rewards and the team reward (REF: the sum of team events and controls).
+  void Rewards(int food_caught, int poison_caught, int encountered) {
+    const int n = cfg_.n_pursuers;
+    for (int i = 0; i < n; ++i) {
+      double local = control_[i];
+      local += static_cast<double>(cfg_.food_reward) * (ate_[i] ? 1.0 : 0.0);
+      local += static_cast<double>(cfg_.poison_reward) * (poisoned_[i] ? 1.0 : 0.0);
+      local += static_cast<double>(cfg_.encounter_reward) * (touch_food_[i] ? 1.0 : 0.0);
+      local_[i] = local;
+    }
+    double team = 0.0;
+    if (cfg_.team_reward_sum) {
+      team += food_caught * static_cast<double>(cfg_.food_reward);
+      team += poison_caught * static_cast<double>(cfg_.poison_reward);
+      team += encountered * static_cast<double>(cfg_.encounter_reward);
+      for (int i = 0; i < n; ++i) team += control_[i];
+    } else {
+      for (int i = 0; i < n; ++i) team += local_[i];
+      team /= n;
+    }
+    team_ = team;
+    ep_team_ += team;
+    for (int i = 0; i < n; ++i) {
+      ep_local_[i] += local_[i];
+      ep_return_[i] += Mixed(i);
+    }
+  }
+
+  // Step 10: drift, bouncing off the walls (REF quirk: only when both coordinates are out).
+  void MoveAndBounce(Group* g) {
+    for (size_t j = 0; j < g->pos.size(); ++j) {
+      Vec2& p = g->pos[j];
+      Vec2& v = g->vel[j];
+      p.x += v.x;
+      p.y += v.y;
+      if (cfg_.ref_corner_bounce) {
+        const bool out_x = p.x < 0.0 || p.x > 1.0, out_y = p.y < 0.0 || p.y > 1.0;
+        if (out_x && out_y) {
+          v.x = -v.x;
+          v.y = -v.y;
+        }
+      } else {
+        Reflect(&p.x, &v.x);
+        Reflect(&p.y, &v.y);
+      }
+    }
+  }
+  static void Reflect(double* p, double* v) {
+    if (*p < 0.0) {
+      *p = 0.0;
+      *v = -*v;
+    } else if (*p > 1.0) {
+      *p = 1.0;
+      *v = -*v;
+    }
+  }
+
+  // Prepares the per-ray nearest-object search for one object class of the given radius.
+  void BeginClass(double radius) {
+    std::fill(best_s_.begin(), best_s_.end(), -1.0);
+    // REF quirk: the ray's half-width is the sensing pursuer's radius and the range test ignores
+    // the object's size; fixed: both use the object's radius.
+    width_ = cfg_.ref_sensor_radius ? static_cast<double>(cfg_.radius) : radius;
+    limit_ = cfg_.ref_sensor_radius ? cfg_.sensor_range : cfg_.sensor_range + radius;
+  }
+
+  // Offers object j (position `pos`, velocity `vel`) to the rays of a pursuer at p moving at v:
+  // each ray keeps the sensed object with the smallest projection (lowest index on ties).
+  void SenseObject(const Vec2& p, const Vec2& v, const Vec2& pos, const Vec2& vel, int j) {
+    const int k_rays = cfg_.n_sensors;
+    const double w = width_, limit = limit_, reach = limit + w;
+    const double dx = pos.x - p.x, dy = pos.y - p.y;
+    const double d2 = dx * dx + dy * dy;
+    if (d2 > reach * reach * (1.0 + 1e-9)) return;
+    const double d = std::sqrt(d2);
+    int k0 = 0, k1 = k_rays - 1;  // candidate rays, inclusive: all of them when very close
+    if (d > w * (1.0 + 1e-9)) {
+      const double spacing = 2.0 * kPi / k_rays;
+      const double theta = RoughAtan2(dy, dx);
+      const double half = HalfAngleBound(w, d) + kAngleSlack;
+      k0 = static_cast<int>(std::floor((theta - half) / spacing));
+      k1 = static_cast<int>(std::ceil((theta + half) / spacing));
+      if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
+    }
+    for (int kk = k0; kk <= k1; ++kk) {
+      const int k = ((kk % k_rays) + k_rays) % k_rays;
+      const double s = rays_[k].x * dx + rays_[k].y * dy;
+      if (s < 0.0 || s > limit || d2 - s * s > w * w) continue;
+      if (best_s_[k] >= 0.0 && (s > best_s_[k] || (s == best_s_[k] && j > best_index_[k])))
+        continue;
+      best_s_[k] = s;
+      best_index_[k] = j;
+      best_speed_[k] = rays_[k].x * (vel.x - v.x) + rays_[k].y * (vel.y - v.y);
+    }
+  }
+
+  // Writes the distance (and speed) features of the current class into one row.
+  void WriteClass(float* dist, float* speed) const {
+    for (int k = 0; k < cfg_.n_sensors; ++k) {
+      const bool seen = best_s_[k] >= 0.0;
+      dist[k] = seen ? static_cast<float>(best_s_[k]) : 0.0f;
+      if (speed) speed[k] = seen ? static_cast<float>(best_speed_[k]) : 0.0f;
+    }
+  }
+
+  // Sensing (spec 2.3): per pursuer the obstacle, food, poison and other-pursuer channels, then
+  // the touch flags of this step's contacts and the 1-based id.
+  void Observe(float* rows, bool with_flags) {
+    const int k = cfg_.n_sensors, dim = ObsDim(cfg_);
+    const bool speed = cfg_.speed_features;
+    for (int i = 0; i < cfg_.n_pursuers; ++i) {
+      float* out = rows + static_cast<size_t>(i) * dim;
+      const Vec2& p = pursuers_.pos[i];
+      const Vec2& v = pursuers_.vel[i];
+      BeginClass(cfg_.obstacle_radius);
+      SenseObject(p, v, obstacle_, Vec2{}, 0);
+      WriteClass(out, nullptr);  // the obstacle has no speed feature
+      float* slot = out + k;
+      for (const Group* g : {&food_, &poison_, &pursuers_}) {
+        BeginClass(g->radius);
+        const int self = g == &pursuers_ ? i : -1;
+        ForNear(*g, p, [&](int j) {
+          if (j != self) SenseObject(p, v, g->pos[j], g->vel[j], j);
+        });
+        WriteClass(slot, speed ? slot + k : nullptr);
+        slot += speed ? 2 * k : k;
+      }
+      slot[0] = with_flags && touch_food_[i] ? 1.0f : 0.0f;
+      slot[1] = with_flags && touch_poison_[i] ? 1.0f : 0.0f;
+      if (cfg_.include_id) slot[2] = static_cast<float>(i + 1);
+    }
+  }
+
+  const MadrlWaterworldConfig& cfg_;
+  Rng rng_;
+  Vec2 obstacle_;
+  Group pursuers_, food_, poison_;
+  std::vector<Vec2> rays_;
+  int grid_ = 1;
+  int step_ = 0;
+  // Per-step scratch, sized at construction.
+  std::vector<double> best_s_, best_speed_;
+  std::vector<int> best_index_;
+  double width_ = 0.0, limit_ = 0.0;  // ray half-width and range of the class being sensed
+  std::vector<double> local_, control_;
+  std::vector<uint8_t> touch_food_, touch_poison_, ate_, poisoned_;
+  std::vector<int> food_touches_, poison_touches_;
+  std::vector<float> zero_actions_;
+  double team_ = 0.0;
+  std::vector<double> ep_return_, ep_local_;
+  double ep_team_ = 0.0;
+  int ep_length_ = 0, ep_food_ = 0, ep_poison_ = 0;
+};
+
+void ValidateConfig(const MadrlWaterworldConfig& c) {
+  Require(c.num_envs >= 1, "num_envs must be >= 1");
+  Require(c.num_threads >= 1 && c.num_threads <= 256, "num_threads must be in [1, 256]");
+  Require(c.n_pursuers >= 1 && c.n_pursuers <= 100000, "n_pursuers must be in [1, 100000]");
+  Require(c.n_evaders >= 0 && c.n_poison >= 0, "n_evaders and n_poison must be >= 0");
+  Require(c.n_coop >= 1, "n_coop must be >= 1");
+  Require(c.n_sensors >= 1 && c.n_sensors <= 4096, "n_sensors must be in [1, 4096]");
+  Require(c.max_cycles >= 1, "max_cycles must be >= 1");
+  Require(c.sensor_range > 0.0f && c.sensor_range <= 2.0f, "sensor_range must be in (0, 2]");
+  Require(c.radius > 0.0f && c.radius < 0.1f, "radius must be in (0, 0.1)");
+  Require(c.obstacle_radius >= 0.0f && c.obstacle_radius < 0.4f,
+          "obstacle_radius must be in [0, 0.4)");
+  const float values[] = {c.obstacle_x,       c.obstacle_y,      c.food_reward,
+                          c.poison_reward,    c.encounter_reward, c.control_penalty,
+                          c.action_scale,     c.evader_speed,    c.poison_speed};
+  for (float v : values) Require(std::isfinite(v), "config values must be finite");
+  Require(c.local_ratio >= 0.0f && c.local_ratio <= 1.0f, "local_ratio must be in [0, 1]");
+}
+
+}  // namespace
+}  // namespace madrl
+
+struct MadrlWaterworld {
+  explicit MadrlWaterworld(const MadrlWaterworldConfig& c)
+      : cfg(c), pool(std::min(c.num_threads, c.num_envs)) {
+    worlds.reserve(c.num_envs);
+    for (int e = 0; e < c.num_envs; ++e) worlds.emplace_back(cfg);
+  }
+  const MadrlWaterworldConfig cfg;
+  std::vector<madrl::WaterworldWorld> worlds;
+  madrl::WorkerPool pool;
+};
+
+namespace {
+
+size_t WaterworldRows(const MadrlWaterworld* env, int e) {
+  return static_cast<size_t>(e) * env->cfg.n_pursuers * madrl::ObsDim(env->cfg);
+}
+
+}  // namespace
+
+#define MADRL_EXPORT extern "C" __attribute__((visibility("default")))
+
+MADRL_EXPORT int32_t madrl_waterworld_create(const MadrlWaterworldConfig* config,
+                                             MadrlWaterworld** out) {
+  return madrl::Guard("madrl_waterworld_create", [&] {
+    madrl::Require(config != nullptr && out != nullptr, "config and out must not be NULL");
+    *out = nullptr;
+    madrl::ValidateConfig(*config);
+    auto env = std::make_unique<MadrlWaterworld>(*config);
+    std::vector<float> scratch(static_cast<size_t>(config->n_pursuers) * madrl::ObsDim(*config));
+    for (int e = 0; e < config->num_envs; ++e) {
+      env->worlds[e].Seed(config->seed, static_cast<uint64_t>(e));
+      env->worlds[e].Reset(scratch.data());
+    }
+    *out = env.release();
+  });
+}
+
+MADRL_EXPORT int32_t madrl_waterworld_dims(const MadrlWaterworld* env, MadrlWaterworldDims* out) {
+  return madrl::Guard("madrl_waterworld_dims", [&] {
+    madrl::Require(env != nullptr && out != nullptr, "env and out must not be NULL");
+    out->num_envs = env->cfg.num_envs;
+    out->n_agents = env->cfg.n_pursuers;
+    out->n_evaders = env->cfg.n_evaders;
+    out->n_poison = env->cfg.n_poison;
+    out->n_sensors = env->cfg.n_sensors;
+    out->obs_dim = madrl::ObsDim(env->cfg);
+  });
+}
+
+MADRL_EXPORT int32_t madrl_waterworld_reset(MadrlWaterworld* env, int32_t reseed, uint64_t seed,
+                                            float* obs) {
+  return madrl::Guard("madrl_waterworld_reset", [&] {
+    madrl::Require(env != nullptr && obs != nullptr, "env and obs must not be NULL");
+    env->pool.Run(env->cfg.num_envs, [&](int begin, int end) {
+      for (int e = begin; e < end; ++e) {
+        if (reseed) env->worlds[e].Seed(seed, static_cast<uint64_t>(e));
+        env->worlds[e].Reset(obs + WaterworldRows(env, e));
+      }
+    });
+  });
+}
+
+MADRL_EXPORT int32_t madrl_waterworld_step(MadrlWaterworld* env, const float* actions,
+                                           const MadrlWaterworldStepOut* out) {
+  return madrl::Guard("madrl_waterworld_step", [&] {
+    madrl::Require(env != nullptr && actions != nullptr && out != nullptr,
+                   "env, actions and out must not be NULL");
+    const MadrlWaterworldConfig& c = env->cfg;
+    const int64_t n_values = 2LL * c.num_envs * c.n_pursuers;
+    for (int64_t k = 0; k < n_values; ++k)
+      madrl::Require(std::isfinite(actions[k]), "actions must be finite");
+    const size_t obs_dim = madrl::ObsDim(c);
+    env->pool.Run(c.num_envs, [&](int begin, int end) {
+      for (int e = begin; e < end; ++e) {
+        madrl::WaterworldWorld& world = env->worlds[e];
+        float* rows = out->obs + WaterworldRows(env, e);
+        int food, poison;
+        world.Step(actions + 2 * static_cast<size_t>(e) * c.n_pursuers, rows, &food, &poison);
+        world.WriteRewards(out->rewards + static_cast<size_t>(e) * c.n_pursuers);
+        const bool truncated = world.Truncated();
+        out->terminated[e] = 0;
+        out->truncated[e] = truncated;
+        out->food_caught[e] = food;
+        out->poison_caught[e] = poison;
+        if (truncated) {
+          std::memcpy(out->final_obs + WaterworldRows(env, e), rows,
+                      sizeof(float) * obs_dim * c.n_pursuers);
+          world.WriteEpisode(e, *out);
+          world.Reset(rows);
+        }
+      }
+    });
+  });
+}
+
+MADRL_EXPORT int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int32_t env_index,
+                                                MadrlWaterworldState* state) {
+  return madrl::Guard("madrl_waterworld_get_state", [&] {
+    madrl::Require(env != nullptr, "env handle is NULL");
+    madrl::Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
+    madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
+                       state->food_pos && state->food_vel && state->poison_pos &&
+                       state->poison_vel,
+                   "state and its arrays must not be NULL");
+    env->worlds[env_index].GetState(state);
+  });
+}
+
+MADRL_EXPORT int32_t madrl_waterworld_set_state(MadrlWaterworld* env, int32_t env_index,
+                                                const MadrlWaterworldState* state, float* obs) {
+  return madrl::Guard("madrl_waterworld_set_state", [&] {
+    madrl::Require(env != nullptr, "env handle is NULL");
+    madrl::Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
+    madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
+                       state->food_pos && state->food_vel && state->poison_pos &&
+                       state->poison_vel && obs,
+                   "state, its arrays and obs must not be NULL");
+    env->worlds[env_index].SetState(*state, obs + WaterworldRows(env, env_index));
+  });
+}
+
+MADRL_EXPORT void madrl_waterworld_destroy(MadrlWaterworld* env) { delete env; }
