@@ -115,6 +115,7 @@ class WaterworldWorld {
       int food, poison;
       Step(zero_actions_.data(), rows, &food, &poison);
     } else {
+      for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
       Observe(rows, /*with_flags=*/false);
     }
     step_ = 0;

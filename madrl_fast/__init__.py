@@ -14,6 +14,7 @@ __version__ = "0.1.0"
 # env id -> "module:class" (imported on first use so unused kernels cost nothing).
 REGISTRY: dict[str, str] = {
     "pursuit": "madrl_fast.envs.pursuit:PursuitEnv",
+    "waterworld": "madrl_fast.envs.waterworld:WaterworldEnv",
 }
 
 

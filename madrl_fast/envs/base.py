@@ -86,6 +86,7 @@ class VecEnv:
     num_agents: int
     agent_prefix: str = "agent"
     noop_action: Any = None  # an action that does nothing, where the task has one
+    adapter_preset = "pettingzoo"  # the preset the PettingZoo adapter uses by default
     single_observation_space: gym.Space
     single_action_space: gym.Space
 
@@ -156,6 +157,25 @@ class VecEnv:
             raise TypeError(f"index must be an integer, got {type(index).__name__}")
         if not 0 <= index < self.num_envs:
             raise IndexError(f"index must be in [0, {self.num_envs}), got {index}")
+
+    def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> tuple:
+        """Bool views of the kernel's uint8 flags, and their union in the ``_done`` buffer."""
+        term, trunc = terminated.view(bool), truncated.view(bool)
+        np.logical_or(term, trunc, out=self._done)
+        return term, trunc
+
+    @staticmethod
+    def _continuous_actions(actions: Any, out: np.ndarray, name: str = "actions") -> np.ndarray:
+        """Validates a finite real batch shaped like ``out``; copies it in as float32."""
+        actions = np.asarray(actions)
+        if actions.shape != out.shape:
+            raise ValueError(f"{name} must have shape {out.shape}, got {actions.shape}")
+        if actions.dtype.kind not in "fiu":
+            raise TypeError(f"{name} must be a real array, got dtype {actions.dtype}")
+        np.copyto(out, actions, casting="unsafe")
+        if not np.isfinite(out).all():  # also catches float64 values that overflow float32
+            raise ValueError(f"{name} must be finite (no NaN or inf)")
+        return out
 
     @staticmethod
     def _discrete_actions(

@@ -53,7 +53,7 @@ class ParallelAdapter(ParallelEnv):
             )
         if "num_envs" in kwargs:
             raise TypeError("num_envs is fixed to 1 for the PettingZoo adapter")
-        kwargs.setdefault("preset", "pettingzoo")
+        kwargs.setdefault("preset", cls.adapter_preset)
         self.env_id = env_id
         self.render_mode = render_mode
         self.vec_env = madrl_fast.make(env_id, num_envs=1, **kwargs)

@@ -402,9 +402,7 @@ class PursuitEnv(VecEnv):
         _native.check(
             lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr, self._out)
         )
-        terminated = self._terminated.view(bool)
-        truncated = self._truncated.view(bool)
-        np.logical_or(terminated, truncated, out=self._done)
+        terminated, truncated = self._flags(self._terminated, self._truncated)
         info = {
             "final_obs": self._final_obs,
             "_final_obs": self._done,

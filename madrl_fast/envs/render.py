@@ -30,6 +30,47 @@ def blend_rect(frame: np.ndarray, r0: int, r1: int, c0: int, c1: int, color, alp
         frame[r0:r1, c0:c1] = (1 - alpha) * patch + alpha * np.asarray(color, np.float32)
 
 
+def draw_segment(frame: np.ndarray, x0: float, y0: float, x1: float, y1: float, color) -> None:
+    """A 1-pixel line between two pixel positions (column, row), clipped to the frame."""
+    h, w, _ = frame.shape
+    n = int(max(abs(x1 - x0), abs(y1 - y0))) + 1
+    cols = np.linspace(x0, x1, n).astype(int)
+    rows = np.linspace(y0, y1, n).astype(int)
+    keep = (cols >= 0) & (cols < w) & (rows >= 0) & (rows < h)
+    frame[rows[keep], cols[keep]] = color
+
+
+def waterworld_frame(
+    state,
+    radius: float,
+    obstacle_radius: float,
+    n_sensors: int,
+    sensor_range: float,
+    size: int = 400,
+) -> np.ndarray:
+    """White arena: teal obstacle, each pursuer's sensor rays (grey) and disc (blue), food green,
+    poison red.  y grows upwards."""
+    frame = np.full((size, size, 3), 255, np.uint8)
+
+    def px(x: float, y: float) -> tuple[float, float]:
+        return x * size, (1.0 - y) * size
+
+    fill_disc(frame, *px(*state.obstacle), obstacle_radius * size, (60, 150, 150))
+    angles = 2 * np.pi * np.arange(n_sensors) / n_sensors
+    for x, y in state.pursuer_pos:
+        for a in angles:
+            end = px(x + sensor_range * np.cos(a), y + sensor_range * np.sin(a))
+            draw_segment(frame, *px(x, y), *end, (170, 170, 170))
+    for group, r, color in (
+        (state.food_pos, 2 * radius, (40, 170, 40)),
+        (state.poison_pos, 0.75 * radius, (220, 40, 40)),
+        (state.pursuer_pos, radius, BLUE),
+    ):
+        for x, y in group:
+            fill_disc(frame, *px(x, y), max(r * size, 1.5), color)
+    return frame
+
+
 def pursuit_frame(
     obstacles: np.ndarray,
     pursuer_xy: np.ndarray,

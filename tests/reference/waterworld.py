@@ -180,7 +180,7 @@ class ReferenceWaterworld:
         self.poison_pos = np.zeros((self.n_poison, 2), dtype=np.float64)
         self.poison_vel = np.zeros((self.n_poison, 2), dtype=np.float64)
         self.step_count = 0
-        self.reset()
+        self.initial_obs = self.reset()  # the kernel resets at construction too
 
     # ---------------------------------------------------------------- spawning
 

@@ -1,0 +1,357 @@
+"""Waterworld: pursuers in the unit square catch food and avoid poison (spec section 2).
+
+``make("waterworld", num_envs=..., preset="paper", **options)`` builds a :class:`WaterworldEnv`;
+every option is a field of :class:`WaterworldConfig`.  The ``paper`` preset is the original
+release with the paper runner's settings (8 pursuers, 10 food, 10 poison, ``n_coop`` 4, 30
+sensors of range 0.2, food +10, poison -1, encounter 0.01, random obstacle placement).
+
+Action (``Box(-1, 1, (2,))`` per pursuer): an acceleration; ``action_scale · a`` is added to the
+velocity (REF does not clip; ``clip_actions=True`` does).  Observation of pursuer ``i`` with
+``K = n_sensors`` rays at angles ``2πk/K`` (``speed_features=True``: 213 values for K = 30):
+
+==================  ============================================================
+ slice               content
+==================  ============================================================
+ 0 … K−1             obstacle: projection ``s`` of its centre on the ray, 0 if none
+ K … 2K−1            nearest food per ray: distance ``s``
+ 2K … 3K−1           its speed relative to the pursuer along the ray
+ 3K … 5K−1           poison: distance, relative speed
+ 5K … 7K−1           other pursuers: distance, relative speed
+ 7K, 7K+1            touching any food / any poison this step (0 or 1)
+ 7K+2                agent id ``i + 1`` (when ``include_id``)
+==================  ============================================================
+
+Without speed features the slices are obstacle, food, poison, pursuer distances (4K), then the
+flags and the id.  Rewards (local): ``food_reward`` for touching a caught food item (caught when
+``n_coop`` pursuers touch it), ``poison_reward`` for touching poison, ``encounter_reward`` for
+touching any food, and ``control_penalty · ‖action_scale · a‖²``.  The team reward is the REF
+team sum (``team_reward_sum``: caught-event counts times rewards plus all control penalties) or
+the mean of the local rewards; the returned reward is ``local_ratio · local + (1 − local_ratio)
+· team``.  Episodes never terminate; they truncate after ``max_cycles`` steps.
+
+REF bugs, fixed by default and reproducible: ``ref_corner_bounce`` (food and poison bounce only
+when both coordinates leave the arena, so they escape), ``ref_sensor_radius`` (the ray's
+half-width is the pursuer's radius, so the obstacle is almost never seen),
+``ref_obstacle_no_pushout`` (objects inside the obstacle are not pushed out).  REF semantics kept
+by the preset: ``team_reward_sum`` and ``reset_advances_one_step`` (reset returns the observation
+after one zero-action step).  Poison starts with the food speed at reset (REF; both 0.01).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from madrl_fast import _native
+from madrl_fast._native import ffi, lib
+from madrl_fast.envs import render
+from madrl_fast.envs.base import (
+    VecEnv,
+    apply_overrides,
+    check_bools,
+    check_float,
+    check_int,
+    config_struct,
+)
+
+ACTION_DIM = 2
+
+
+@dataclass(frozen=True)
+class WaterworldConfig:
+    """Waterworld options; the defaults are the ``paper`` preset."""
+
+    n_pursuers: int = 8
+    """Controlled agents."""
+    n_evaders: int = 10
+    """Food items."""
+    n_poison: int = 10
+    """Poison items."""
+    n_coop: int = 4
+    """Pursuers that must touch a food item at once to catch it."""
+    n_sensors: int = 30
+    """Rays per pursuer, evenly spaced from angle 0."""
+    max_cycles: int = 500
+    """Steps before truncation (the paper trainer's path length)."""
+    sensor_range: float = 0.2
+    """Ray length, in arena units."""
+    radius: float = 0.015
+    """Pursuer radius; food is 2x, poison 0.75x."""
+    obstacle_radius: float = 0.2
+    """Radius of the circular obstacle."""
+    obstacle_x: float = 0.5
+    """Obstacle centre when not random."""
+    obstacle_y: float = 0.5
+    """Obstacle centre when not random."""
+    food_reward: float = 10.0
+    """Reward for taking part in catching food."""
+    poison_reward: float = -1.0
+    """Reward for touching poison."""
+    encounter_reward: float = 0.01
+    """Shaping reward for touching any food."""
+    control_penalty: float = -0.5
+    """Times the squared scaled action (REF: -0.5 · ‖0.01 a‖²)."""
+    action_scale: float = 0.01
+    """Action to velocity change."""
+    evader_speed: float = 0.01
+    """Food speed scale."""
+    poison_speed: float = 0.01
+    """Poison speed scale."""
+    local_ratio: float = 1.0
+    """1 = local rewards, 0 = the team reward."""
+    random_obstacle: bool = True
+    """Place the obstacle uniformly at random at every reset."""
+    speed_features: bool = True
+    """Add relative-speed channels."""
+    include_id: bool = True
+    """Add the 1-based agent index (paper section 5.1)."""
+    team_reward_sum: bool = True
+    """REF team reward: a sum of team events (else the mean of local rewards)."""
+    reset_advances_one_step: bool = True
+    """REF: reset returns the observation after one zero-action step."""
+    ref_corner_bounce: bool = False
+    """REF bug: food/poison bounce only when both coordinates are out of the arena."""
+    ref_sensor_radius: bool = False
+    """REF bug: rays are as wide as the pursuer, not the sensed object."""
+    ref_obstacle_no_pushout: bool = False
+    """REF bug: objects overlapping the obstacle are not pushed out."""
+    clip_actions: bool = False
+    """Clip actions to [-1, 1] (REF does not)."""
+
+    @property
+    def obs_dim(self) -> int:
+        per_ray = 7 if self.speed_features else 4
+        return per_ray * self.n_sensors + 2 + int(self.include_id)
+
+
+PRESETS: dict[str, WaterworldConfig] = {"paper": WaterworldConfig()}
+
+
+def validate_config(cfg: WaterworldConfig) -> None:
+    """Raises TypeError/ValueError naming the first invalid option."""
+    check_int("n_pursuers", cfg.n_pursuers, 1, 100_000)
+    check_int("n_evaders", cfg.n_evaders, 0, 100_000)
+    check_int("n_poison", cfg.n_poison, 0, 100_000)
+    check_int("n_coop", cfg.n_coop, 1)
+    check_int("n_sensors", cfg.n_sensors, 1, 4096)
+    check_int("max_cycles", cfg.max_cycles, 1)
+    check_float("sensor_range", cfg.sensor_range, 0.0, 2.0)
+    if cfg.sensor_range == 0:
+        raise ValueError("sensor_range must be > 0")
+    check_float("radius", cfg.radius, 0.0, 0.099)
+    if cfg.radius == 0:
+        raise ValueError("radius must be > 0")
+    check_float("obstacle_radius", cfg.obstacle_radius, 0.0, 0.399)
+    for name in ("obstacle_x", "obstacle_y"):
+        check_float(name, getattr(cfg, name), 0.0, 1.0)
+    for name in ("food_reward", "poison_reward", "encounter_reward", "control_penalty"):
+        check_float(name, getattr(cfg, name))
+    for name in ("action_scale", "evader_speed", "poison_speed"):
+        check_float(name, getattr(cfg, name), 0.0)
+    check_float("local_ratio", cfg.local_ratio, 0.0, 1.0)
+    check_bools(cfg, tuple(f.name for f in dataclasses.fields(cfg) if f.type == "bool"))
+
+
+def resolve_config(preset: str = "paper", **options: Any) -> WaterworldConfig:
+    if preset not in PRESETS:
+        raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    cfg = apply_overrides(PRESETS[preset], options, "waterworld")
+    validate_config(cfg)
+    return cfg
+
+
+def to_struct(cfg: WaterworldConfig, num_envs: int, num_threads: int, seed: int):
+    """The C config struct for a validated config."""
+    return config_struct(
+        "MadrlWaterworldConfig *", cfg, {}, num_envs=num_envs, num_threads=num_threads, seed=seed
+    )
+
+
+@dataclass
+class WaterworldState:
+    """One env's state: obstacle centre (2,), positions and velocities as (n, 2) float64."""
+
+    obstacle: np.ndarray
+    pursuer_pos: np.ndarray
+    pursuer_vel: np.ndarray
+    food_pos: np.ndarray
+    food_vel: np.ndarray
+    poison_pos: np.ndarray
+    poison_vel: np.ndarray
+    step: int = 0
+
+
+STATE_ARRAYS = (
+    "obstacle",
+    "pursuer_pos",
+    "pursuer_vel",
+    "food_pos",
+    "food_vel",
+    "poison_pos",
+    "poison_vel",
+)
+
+
+class WaterworldEnv(VecEnv):
+    """``num_envs`` Waterworld envs stepped in one native call; see the module docstring."""
+
+    agent_prefix = "pursuer"
+    noop_action = np.zeros(ACTION_DIM, np.float32)
+    adapter_preset = "paper"
+    metadata = {**VecEnv.metadata, "render_fps": 15}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        seed: int = 0,
+        num_threads: int = 1,
+        preset: str = "paper",
+        **options: Any,
+    ) -> None:
+        super().__init__()
+        self._closed = True  # until the handle exists
+        check_int("num_envs", num_envs, 1, 2**20)
+        check_int("num_threads", num_threads, 1, 256)
+        check_int("seed", seed, 0, 2**64 - 1)
+        self.config = cfg = resolve_config(preset, **options)
+        self.preset = preset
+        self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
+        self._struct = to_struct(cfg, num_envs, num_threads, seed)
+        handle = ffi.new("MadrlWaterworld **")
+        _native.check(lib.madrl_waterworld_create(self._struct, handle))
+        self._handle = handle[0]
+        self._closed = False
+        self.obs_shape = (cfg.obs_dim,)
+        # Declared bounds of REF (+-10); values stay far inside them.
+        self.single_observation_space = gym.spaces.Box(-10.0, 10.0, self.obs_shape, np.float32)
+        self.single_action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
+        self._allocate()
+
+    def _allocate(self) -> None:
+        n, a = self.num_envs, self.num_agents
+        self._obs = np.zeros((n, a, *self.obs_shape), np.float32)
+        self._final_obs = np.zeros_like(self._obs)
+        self._rewards = np.zeros((n, a), np.float32)
+        self._terminated = np.zeros(n, np.uint8)
+        self._truncated = np.zeros(n, np.uint8)
+        self._done = np.zeros(n, bool)
+        self._food = np.zeros(n, np.int32)
+        self._poison = np.zeros(n, np.int32)
+        self._ep_return = np.zeros((n, a), np.float32)
+        self._ep_local = np.zeros((n, a), np.float32)
+        self._ep_global = np.zeros(n, np.float32)
+        self._ep_length = np.zeros(n, np.int32)
+        self._ep_food = np.zeros(n, np.int32)
+        self._ep_poison = np.zeros(n, np.int32)
+        self._actions = np.zeros((n, a, ACTION_DIM), np.float32)
+        self._obs_ptr = _native.pointer(self._obs)
+        self._actions_ptr = _native.pointer(self._actions)
+        self._out, self._out_buffers = _native.pointer_struct(
+            "MadrlWaterworldStepOut *",
+            {
+                "obs": self._obs,
+                "final_obs": self._final_obs,
+                "rewards": self._rewards,
+                "terminated": self._terminated,
+                "truncated": self._truncated,
+                "food_caught": self._food,
+                "poison_caught": self._poison,
+                "episode_return": self._ep_return,
+                "episode_local_return": self._ep_local,
+                "episode_global_return": self._ep_global,
+                "episode_length": self._ep_length,
+                "episode_food": self._ep_food,
+                "episode_poison": self._ep_poison,
+            },
+        )
+        self._episode = {
+            "return": self._ep_return,
+            "local_return": self._ep_local,
+            "global_return": self._ep_global,
+            "length": self._ep_length,
+            "food_caught": self._ep_food,
+            "poison_caught": self._ep_poison,
+        }
+
+    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
+        _native.check(
+            lib.madrl_waterworld_reset(
+                self._handle, int(seed is not None), seed or 0, self._obs_ptr
+            )
+        )
+        return self._obs, {}
+
+    def _step(self, actions: Any) -> tuple:
+        """``actions``: floats ``(num_envs, n_pursuers, 2)``, finite."""
+        self._continuous_actions(actions, self._actions)
+        _native.check(lib.madrl_waterworld_step(self._handle, self._actions_ptr, self._out))
+        terminated, truncated = self._flags(self._terminated, self._truncated)
+        info = {
+            "final_obs": self._final_obs,
+            "_final_obs": self._done,
+            "episode": self._episode,
+            "_episode": self._done,
+            "food_caught": self._food,
+            "poison_caught": self._poison,
+        }
+        return self._obs, self._rewards, terminated, truncated, info
+
+    def _render(self, index: int) -> np.ndarray:
+        s = self.get_state(index)
+        cfg = self.config
+        return render.waterworld_frame(
+            s, cfg.radius, cfg.obstacle_radius, cfg.n_sensors, cfg.sensor_range
+        )
+
+    def _close(self) -> None:
+        lib.madrl_waterworld_destroy(self._handle)
+        self._handle = ffi.NULL
+
+    # -- state access --------------------------------------------------------------------------
+    def _shapes(self) -> dict[str, tuple[int, ...]]:
+        cfg = self.config
+        return {
+            "obstacle": (2,),
+            "pursuer_pos": (cfg.n_pursuers, 2),
+            "pursuer_vel": (cfg.n_pursuers, 2),
+            "food_pos": (cfg.n_evaders, 2),
+            "food_vel": (cfg.n_evaders, 2),
+            "poison_pos": (cfg.n_poison, 2),
+            "poison_vel": (cfg.n_poison, 2),
+        }
+
+    def get_state(self, index: int = 0) -> WaterworldState:
+        """A copy of env ``index``'s obstacle, positions, velocities and step counter."""
+        self._check_open()
+        self.check_index(index)
+        s = WaterworldState(**{k: np.zeros(v, np.float64) for k, v in self._shapes().items()})
+        c, keep = _native.pointer_struct(
+            "MadrlWaterworldState *", {k: getattr(s, k) for k in STATE_ARRAYS}
+        )
+        _native.check(lib.madrl_waterworld_get_state(self._handle, int(index), c))
+        s.step = int(c.step)
+        del keep
+        return s
+
+    def set_state(self, index: int, state: WaterworldState) -> np.ndarray:
+        """Replaces env ``index``'s state (episode statistics restart); returns its new obs."""
+        self._check_open()
+        self.check_index(index)
+        arrays = {}
+        for name, shape in self._shapes().items():
+            value = np.asarray(getattr(state, name))
+            if value.shape != shape:
+                raise ValueError(f"state.{name} must have shape {shape}, got {value.shape}")
+            if value.dtype.kind not in "fiu" or not np.isfinite(value).all():
+                raise ValueError(f"state.{name} must hold finite numbers")
+            arrays[name] = np.ascontiguousarray(value, dtype=np.float64)
+        check_int("state.step", state.step, 0)
+        c, keep = _native.pointer_struct("MadrlWaterworldState *", arrays)
+        c.step = int(state.step)
+        _native.check(lib.madrl_waterworld_set_state(self._handle, int(index), c, self._obs_ptr))
+        del keep
+        return self._obs[index]

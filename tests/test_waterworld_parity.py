@@ -1,0 +1,106 @@
+"""Lockstep parity: the C++ Waterworld kernel against the plain-Python reference.
+
+The reference ports the kernel's per-env RNG, so both sides draw the same spawns and respawns:
+from the same seed they must agree exactly -- observations, rewards, state, catches -- over
+thousands of steps, through captures, poison, respawns, wall bounces, obstacle contacts and
+autoresets, with every REF quirk flag on and off.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import zlib
+
+import numpy as np
+import pytest
+
+import madrl_fast as mf
+from tests.reference.waterworld import ReferenceWaterworld
+
+NUM_ENVS = 2
+SEED = 5
+
+CASES = {
+    "paper": dict(n_pursuers=8, n_evaders=10, n_poison=10, n_coop=2, sensor_range=0.3),
+    "paper-dense-coop1": dict(
+        n_pursuers=5, n_evaders=25, n_poison=25, n_coop=1, obstacle_radius=0.3
+    ),
+    "ref-quirks": dict(
+        n_pursuers=4,
+        n_evaders=8,
+        n_poison=8,
+        n_coop=1,
+        ref_corner_bounce=True,
+        ref_sensor_radius=True,
+        ref_obstacle_no_pushout=True,
+        evader_speed=0.05,
+        poison_speed=0.05,
+    ),
+    "fixed-obstacle-no-speed": dict(
+        n_pursuers=3,
+        n_evaders=10,
+        n_poison=4,
+        n_coop=1,
+        random_obstacle=False,
+        speed_features=False,
+        include_id=False,
+        team_reward_sum=False,
+        local_ratio=0.4,
+        reset_advances_one_step=False,
+        n_sensors=12,
+        sensor_range=0.35,
+    ),
+    "clipped-fast": dict(
+        n_pursuers=6,
+        n_evaders=12,
+        n_poison=12,
+        n_coop=2,
+        clip_actions=True,
+        action_scale=0.05,
+        local_ratio=0.0,
+        evader_speed=0.03,
+    ),
+}
+
+
+def test_case_names_are_stable() -> None:
+    assert len(CASES) == 5  # the parity seeds below derive from these names
+
+
+@pytest.mark.parametrize("name", sorted(CASES))
+def test_lockstep_parity(name: str) -> None:
+    steps = 600
+    rng = np.random.default_rng(zlib.crc32(name.encode()))
+    with mf.make("waterworld", num_envs=NUM_ENVS, seed=SEED, max_cycles=150, **CASES[name]) as env:
+        config = dataclasses.asdict(env.config)
+        obs, _ = env.reset(seed=SEED)
+        refs = [ReferenceWaterworld(config, SEED, e) for e in range(NUM_ENVS)]
+        ref_obs = [ref.initial_obs for ref in refs]
+        for e in range(NUM_ENVS):
+            np.testing.assert_array_equal(obs[e], ref_obs[e])
+        totals = {"food": 0, "poison": 0, "episodes": 0}
+        for _ in range(steps):
+            actions = rng.uniform(-2.0, 2.0, (NUM_ENVS, env.num_agents, 2)).astype(np.float32)
+            obs, rew, term, trunc, info = env.step(actions)
+            for e, ref in enumerate(refs):
+                r_obs, r_rew, _, _, r_trunc, r_food, r_poison = ref.step(actions[e])
+                assert not term[e] and bool(trunc[e]) == r_trunc
+                assert (info["food_caught"][e], info["poison_caught"][e]) == (r_food, r_poison)
+                np.testing.assert_allclose(rew[e], r_rew, rtol=0, atol=1e-6)
+                totals["food"] += r_food
+                totals["poison"] += r_poison
+                if trunc[e]:
+                    np.testing.assert_array_equal(info["final_obs"][e], r_obs)
+                    r_obs = ref.reset()
+                    totals["episodes"] += 1
+                np.testing.assert_array_equal(obs[e], r_obs)
+                assert_same_state(env.get_state(e), ref)
+    # The run must really exercise catches, poison and autoresets.
+    assert totals["food"] > 0 and totals["poison"] > 5 and totals["episodes"] >= 2, totals
+
+
+def assert_same_state(s, ref: ReferenceWaterworld) -> None:
+    np.testing.assert_array_equal(s.obstacle, ref.obstacle)
+    for name in ("pursuer_pos", "pursuer_vel", "food_pos", "food_vel", "poison_pos", "poison_vel"):
+        np.testing.assert_array_equal(getattr(s, name), getattr(ref, name), err_msg=name)
+    assert s.step == ref.step_count
