@@ -68,3 +68,23 @@ def test_layouts_agree() -> None:
             obs, _ = env.reset(seed=3)
             acts.append(PursuitHeuristic(env.config, seed=0)(obs))
     assert np.array_equal(acts[0], acts[1]) and np.array_equal(acts[0], acts[2])
+
+
+def test_waterworld_heuristic_beats_random() -> None:
+    with mf.make("waterworld", num_envs=32, max_cycles=200) as env:
+        heur = mean_global_return(env, make_policy(env), 64)
+        rand = mean_global_return(env, RandomPolicy(env, seed=1), 64)
+    assert heur[0] - 3 * heur[1] > rand[0] + 3 * rand[1], (heur, rand)
+
+
+def test_waterworld_heuristic_directions() -> None:
+    with mf.make("waterworld", n_sensors=4) as env:  # rays along +x, +y, -x, -y
+        policy = make_policy(env)
+        obs = np.zeros((1, 2, env.config.obs_dim), np.float32)
+        obs[0, 0, 4 + 0] = 0.1  # food on ray 0 (+x): go there
+        obs[0, 1, 4 * 3 + 1] = 0.1  # poison on ray 1 (+y): flee
+        np.testing.assert_allclose(policy(obs)[0], [[1, 0], [0, -1]], atol=1e-6)
+        quirky = make_policy(env, ref_batch_norm=True)  # one norm for the whole env batch
+        np.testing.assert_allclose(
+            quirky(obs)[0], np.array([[1, 0], [0, -1]]) / np.sqrt(2), atol=1e-6
+        )
