@@ -2,9 +2,9 @@
 //
 // WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
 // velocities in the unit square, its RNG and episode accumulators.  Contacts and sensing look
-// only at objects in the 3x3 neighbourhood of a uniform grid whose cells are at least one
-// sensing reach wide, and each nearby object is tested only against the rays whose angle it can
-// cover, so the cost grows with the objects actually in range.  All arithmetic is in double, in a
+// only at objects within kGridSpan cells of a uniform grid whose cells are at least
+// reach / kGridSpan wide, and each nearby object is tested only against the rays whose angle it
+// can cover, so the cost grows with the objects actually in range.  All arithmetic is in double, in a
 // fixed order (and without FMA contraction), so the kernel matches the plain-Python reference.
 #include <algorithm>
 #include <cmath>
@@ -21,6 +21,7 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
 constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
+constexpr int kGridSpan = 2;  // neighbourhood half-width in cells; cells are >= reach / span
 
 struct Vec2 {
   double x = 0.0, y = 0.0;
@@ -74,7 +75,9 @@ class WaterworldWorld {
     // half-width across it.
     const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
     const double reach = cfg.sensor_range + 2.0 * widest + r;
-    grid_ = std::max(1, std::min(64, static_cast<int>(1.0 / reach)));
+    // Cells of at least reach / kGridSpan, searched kGridSpan cells around the pursuer's: finer
+    // cells than the reach skip more of the arena when it is crowded.
+    grid_ = std::max(1, std::min(256, static_cast<int>(kGridSpan / reach)));
     for (Group* g : {&pursuers_, &food_, &poison_}) {
       g->cell_start.assign(grid_ * grid_ + 1, 0);
       g->cursor.assign(grid_ * grid_, 0);
@@ -322,8 +325,8 @@ class WaterworldWorld {
   template <typename Fn>
   void ForNear(const Group& g, const Vec2& p, Fn&& fn) const {
     const int cx = CellIndex(p.x), cy = CellIndex(p.y);
-    for (int x = std::max(0, cx - 1); x <= std::min(grid_ - 1, cx + 1); ++x)
-      for (int y = std::max(0, cy - 1); y <= std::min(grid_ - 1, cy + 1); ++y) {
+    for (int x = std::max(0, cx - kGridSpan); x <= std::min(grid_ - 1, cx + kGridSpan); ++x)
+      for (int y = std::max(0, cy - kGridSpan); y <= std::min(grid_ - 1, cy + kGridSpan); ++y) {
         const int c = x * grid_ + y;
         for (int k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) fn(g.items[k]);
       }
@@ -451,15 +454,15 @@ class WaterworldWorld {
     const double d = std::sqrt(d2);
     int k0 = 0, k1 = k_rays - 1;  // candidate rays, inclusive: all of them when very close
     if (d > w * (1.0 + 1e-9)) {
-      const double spacing = 2.0 * kPi / k_rays;
-      const double theta = RoughAtan2(dy, dx);
+      const double rays_per_radian = k_rays / (2.0 * kPi);
+      const double theta = RoughAtan2(dy, dx);  // in [-pi, pi], so k0 >= -k_rays
       const double half = HalfAngleBound(w, d) + kAngleSlack;
-      k0 = static_cast<int>(std::floor((theta - half) / spacing));
-      k1 = static_cast<int>(std::ceil((theta + half) / spacing));
+      k0 = static_cast<int>(std::floor((theta - half) * rays_per_radian));
+      k1 = static_cast<int>(std::ceil((theta + half) * rays_per_radian));
       if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
     }
     for (int kk = k0; kk <= k1; ++kk) {
-      const int k = ((kk % k_rays) + k_rays) % k_rays;
+      const int k = kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk);
       const double s = rays_[k].x * dx + rays_[k].y * dy;
       if (s < 0.0 || s > limit || d2 - s * s > w * w) continue;
       if (best_s_[k] >= 0.0 && (s > best_s_[k] || (s == best_s_[k] && j > best_index_[k])))
