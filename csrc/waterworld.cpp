@@ -300,6 +300,12 @@ class WaterworldWorld {
         p.x = obstacle_.x + contact;
         p.y = obstacle_.y;
       }
+      // A pursuer pushed out through a wall stops at the wall (food and poison reflect off the
+      // walls when they move).
+      if (g == &pursuers_) {
+        StopAtWall(&p.x, &g->vel[j].x);
+        StopAtWall(&p.y, &g->vel[j].y);
+      }
     }
   }
 

@@ -6,18 +6,31 @@ Speed targets are shown by this script, never asserted by timed tests.  Usage::
     python -m madrl_fast.bench pursuit --vs-pettingzoo      # + PettingZoo's pursuit_v5, ratios
     python -m madrl_fast.bench pursuit --large --memory     # + paper's large task, RSS growth
     python -m madrl_fast.bench pursuit --quick --json out.json   # CI-sized run, results as JSON
+    python -m madrl_fast.bench waterworld --vs-pettingzoo --pz-waterworld-path DIR
 
 Measurements (all actions are pre-drawn before timing; warm-up steps are not timed):
 
 * sweep: agent-steps/s = env steps x num_envs x n_agents / seconds, per (num_envs, num_threads);
 * ``--vs-pettingzoo``: PettingZoo's ``parallel_env`` on the same configuration, and the ratio of
   ours (one thread; num_envs = 1 and the best single-thread num_envs) over it;
-* ``--large``: the paper's large variant, ms per env step on one thread (and PettingZoo's, for a
-  handful of steps, with ``--vs-pettingzoo``);
+* ``--large``: the paper's large variant, ms per env step on one thread, and µs per agent-step
+  of the large and the default config (best single-thread num_envs) with their ratio (and
+  PettingZoo's ms per env step, for a handful of steps, with ``--vs-pettingzoo``);
 * ``--memory``: resident set size before and after ~one million env steps.
 
+Waterworld's counterpart, ``waterworld_v4``, left PettingZoo after 1.25.0 (and needs
+``pymunk<7``), so it cannot share an interpreter with the installed PettingZoo: it runs in a
+subprocess whose ``PYTHONPATH`` starts with a directory holding that release, given by
+``--pz-waterworld-path DIR`` or ``$MADRL_PZ_WATERWORLD_PATH`` and made with::
+
+    python -m pip install --no-deps --target DIR "pettingzoo==1.25.0" "pymunk>=6,<7"
+
+(numpy, gymnasium, cffi, pygame and scipy come from this interpreter).  Its ratio is throughput
+on equal agent and object counts only: v4 is a physics-engine rewrite with other semantics.
+
 A new task is one entry in :data:`TASKS`: how to build it, its default and large configs, and
-optionally how to build its PettingZoo counterpart.  ``run(argv)`` returns every result as a dict.
+optionally how to build its PettingZoo counterpart (in this process, or through
+:class:`ExternalPettingZoo`).  ``run(argv)`` returns every result as a dict.
 """
 
 from __future__ import annotations
@@ -25,11 +38,16 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import gc
+import importlib
+import importlib.metadata
 import itertools
 import json
+import math
 import os
 import platform
 import resource
+import shlex
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -45,13 +63,54 @@ POOL_BYTES = 16 * 2**20  # the pre-drawn action batches stay below this...
 POOL_BATCHES = 256  # ...and below this many; timing loops cycle through them
 
 
+PZ_SUBPROCESS_TIMEOUT_S = 900.0  # an external PettingZoo run that takes longer is abandoned
+
+
+@dataclass(frozen=True)
+class ExternalPettingZoo:
+    """A PettingZoo counterpart that only another PettingZoo release than the installed one has.
+
+    It is timed in a subprocess (:func:`_pettingzoo_child`) whose ``PYTHONPATH`` starts with a
+    directory holding that release, made by :meth:`install_command`; the directory comes from
+    ``--pz-<task>-path`` or the environment variable :attr:`env_var`.
+    """
+
+    module: str
+    """Imported in the subprocess; its ``parallel_env(**kwargs)`` is timed."""
+    kwargs: Callable[[Any], dict[str, Any]]
+    """Our resolved config -> the ``parallel_env`` kwargs."""
+    requirements: tuple[str, ...]
+    """Installed with ``pip install --no-deps --target DIR``."""
+    shared: tuple[str, ...]
+    """What the subprocess imports from this interpreter instead (not installed into DIR)."""
+    env_var: str
+    """Names the directory when ``--pz-<task>-path`` is not given."""
+    note: str
+    """How to read the ratio; printed with it."""
+    versions: tuple[str, ...] = ("pettingzoo",)
+    """Distributions whose versions the subprocess reports."""
+
+    def install_command(self, target: str = "DIR") -> str:
+        words = [sys.executable, "-m", "pip", "install", "--no-deps", "--target", target]
+        return shlex.join([*words, *self.requirements])
+
+    def how_to_create(self, task: str) -> str:
+        return (
+            f"create the directory with `{self.install_command()}` ({', '.join(self.shared)} "
+            f"come from this interpreter), then pass --pz-{task}-path DIR or set "
+            f"{self.env_var}=DIR"
+        )
+
+
 @dataclass(frozen=True)
 class Task:
     """One benchmarked task.
 
     ``make(num_envs=, num_threads=, seed=, preset=, **config)`` builds our vectorised env;
     ``pettingzoo(env.config)`` returns ``(ParallelEnv, kwargs it was built with)`` for the same
-    configuration, or raises ImportError when PettingZoo's extra for it is missing.
+    configuration, or raises ImportError when PettingZoo's extra for it is missing;
+    ``pettingzoo_external`` instead times a counterpart from another PettingZoo release.
+    ``large_target`` is the aim for the large config's µs per agent-step over the default's.
     """
 
     make: Callable[..., Any]
@@ -59,6 +118,8 @@ class Task:
     presets: tuple[str, ...]
     large_config: dict[str, Any] | None = None
     pettingzoo: Callable[[Any], tuple[Any, dict[str, Any]]] | None = None
+    pettingzoo_external: ExternalPettingZoo | None = None
+    large_target: float | None = None
 
 
 def _make(env_id: str) -> Callable[..., Any]:
@@ -79,6 +140,28 @@ def _pursuit_pettingzoo(cfg: Any) -> tuple[Any, dict[str, Any]]:
     return pursuit_v5.parallel_env(render_mode=None, **kwargs), kwargs
 
 
+def _waterworld_v4_kwargs(cfg: Any) -> dict[str, Any]:
+    """``waterworld_v4.parallel_env`` options (pettingzoo 1.25.0) that mean what ours do: the
+    counts (v4 says ``n_poisons``), episode length, geometry and rewards.  Speeds, thrust penalty
+    and obstacle placement stay v4's own: its physics engine gives them other units."""
+    return dict(
+        n_pursuers=cfg.n_pursuers,
+        n_evaders=cfg.n_evaders,
+        n_poisons=cfg.n_poison,
+        n_coop=cfg.n_coop,
+        n_sensors=cfg.n_sensors,
+        max_cycles=cfg.max_cycles,
+        sensor_range=cfg.sensor_range,
+        radius=cfg.radius,
+        obstacle_radius=cfg.obstacle_radius,
+        food_reward=cfg.food_reward,
+        poison_reward=cfg.poison_reward,
+        encounter_reward=cfg.encounter_reward,
+        local_ratio=cfg.local_ratio,
+        speed_features=cfg.speed_features,
+    )
+
+
 TASKS: dict[str, Task] = {
     "pursuit": Task(
         make=_make("pursuit"),
@@ -94,6 +177,23 @@ TASKS: dict[str, Task] = {
             n_catch=16,
         ),
         pettingzoo=_pursuit_pettingzoo,
+    ),
+    "waterworld": Task(
+        make=_make("waterworld"),
+        # The paper preset, spelled out.
+        default_config=dict(n_pursuers=8, n_evaders=10, n_poison=10, n_coop=4, n_sensors=30),
+        presets=("paper",),
+        large_config=dict(n_pursuers=100, n_evaders=200, n_poison=200),
+        pettingzoo_external=ExternalPettingZoo(
+            module="pettingzoo.sisl.waterworld_v4",
+            kwargs=_waterworld_v4_kwargs,
+            requirements=("pettingzoo==1.25.0", "pymunk>=6,<7"),
+            shared=("numpy", "gymnasium", "cffi", "pygame", "scipy"),
+            env_var="MADRL_PZ_WATERWORLD_PATH",
+            note="throughput on equal counts (semantics differ: v4 is a physics-engine rewrite)",
+            versions=("pettingzoo", "pymunk"),
+        ),
+        large_target=3.0,
     ),
 }
 
@@ -238,6 +338,85 @@ def measure_pettingzoo(
     }
 
 
+def _pettingzoo_child(spec_json: str) -> None:
+    """The subprocess side of :class:`ExternalPettingZoo` (run through ``python -c``): times
+    ``parallel_env(**kwargs)`` of ``spec["module"]`` with :func:`measure_pettingzoo` and prints
+    the result as one JSON line; ``{"error": ...}`` when the module does not import."""
+    spec = json.loads(spec_json)
+    try:
+        module = importlib.import_module(spec["module"])
+    except Exception as exc:  # whatever stops the import is reported, with its type
+        print(json.dumps({"error": f"{type(exc).__name__}: {exc}"}), flush=True)
+        return
+    versions: dict[str, str | None] = {}
+    for name in spec["versions"]:
+        mod = sys.modules.get(name)
+        found = getattr(mod, "__version__", None) or getattr(mod, "version", None)
+        if not isinstance(found, str):
+            try:
+                found = importlib.metadata.version(name)
+            except importlib.metadata.PackageNotFoundError:
+                found = None
+        versions[name] = found
+    top = sys.modules[spec["module"].partition(".")[0]]
+    seconds = math.inf if spec["seconds"] is None else spec["seconds"]
+    env = module.parallel_env(**spec["kwargs"])
+    result = measure_pettingzoo(env, seconds, spec["warmup"], spec["seed"], spec["max_steps"])
+    result.update(versions=versions, module_file=getattr(top, "__file__", None))
+    print(json.dumps(result), flush=True)
+
+
+def measure_external_pettingzoo(
+    ext: ExternalPettingZoo,
+    path: str,
+    config: Any,
+    seconds: float,
+    warmup: int,
+    seed: int,
+    max_steps: int | None = None,
+) -> dict[str, Any]:
+    """:func:`measure_pettingzoo` of ``ext`` on our resolved ``config``, in a subprocess whose
+    ``PYTHONPATH`` starts with ``path``.  Raises ImportError when ``ext.module`` does not
+    import there, RuntimeError when the subprocess fails otherwise."""
+    kwargs = ext.kwargs(config)
+    spec = {
+        "module": ext.module,
+        "kwargs": kwargs,
+        "seconds": None if math.isinf(seconds) else seconds,
+        "warmup": warmup,
+        "seed": seed,
+        "max_steps": max_steps,
+        "versions": list(ext.versions),
+    }
+    # The target directory first (it shadows the installed PettingZoo), then this checkout.
+    root = os.path.dirname(os.path.dirname(os.path.abspath(madrl_fast.__file__)))
+    paths = [os.path.abspath(path), root, os.environ.get("PYTHONPATH", "")]
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(p for p in paths if p))
+    code = (
+        "import sys\nfrom madrl_fast.bench import _pettingzoo_child\n_pettingzoo_child(sys.argv[1])"
+    )
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-c", code, json.dumps(spec)],
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=PZ_SUBPROCESS_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as exc:
+        raise RuntimeError(f"no result within {PZ_SUBPROCESS_TIMEOUT_S:g} s") from exc
+    try:
+        out = json.loads(proc.stdout.strip().splitlines()[-1])
+    except (IndexError, ValueError):
+        out = None
+    if proc.returncode != 0 or not isinstance(out, dict):
+        why = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+        raise RuntimeError(f"the subprocess failed (exit status {proc.returncode}: {why})")
+    if "error" in out:
+        raise ImportError(out["error"])
+    return {"kwargs": kwargs, "path": os.path.abspath(path), **out}
+
+
 def measure_memory(
     task: Task,
     preset: str,
@@ -304,6 +483,15 @@ def _parser() -> argparse.ArgumentParser:
         help="also time the PettingZoo counterpart and report the ratio",
     )
     p.add_argument("--pz-seconds", type=float, help="PettingZoo timing seconds (default 3)")
+    for name, task in sorted(TASKS.items()):
+        if task.pettingzoo_external is not None:
+            ext = task.pettingzoo_external
+            p.add_argument(
+                f"--pz-{name}-path",
+                metavar="DIR",
+                help=f"directory holding {' and '.join(ext.requirements)} for {ext.module} "
+                f"(default: ${ext.env_var}); make it with: {ext.install_command()}",
+            )
     p.add_argument("--large", action="store_true", help="also time the paper's large task")
     p.add_argument("--large-num-envs", type=int, default=4)
     p.add_argument(
@@ -393,6 +581,39 @@ def _pettingzoo_env(task: Task, config: Any) -> tuple[Any, dict[str, Any]] | str
         return str(exc)
 
 
+def _time_pettingzoo(
+    args: argparse.Namespace,
+    task: Task,
+    config: Any,
+    seconds: float,
+    warmup: int,
+    max_steps: int | None = None,
+) -> dict[str, Any] | str:
+    """Times the task's PettingZoo counterpart on our resolved ``config`` (in this process, or
+    in a subprocess for an external release): the measurement with its kwargs, or why not."""
+    ext = task.pettingzoo_external
+    if ext is None:
+        made = _pettingzoo_env(task, config)
+        if isinstance(made, str):
+            return made
+        env, kwargs = made
+        return {"kwargs": kwargs, **measure_pettingzoo(env, seconds, warmup, args.seed, max_steps)}
+    path = getattr(args, f"pz_{args.task}_path", None) or os.environ.get(ext.env_var)
+    wanted = f"{ext.module} needs {' and '.join(ext.requirements)} in a directory of its own"
+    if not path:
+        return f"{wanted}, and none was given; {ext.how_to_create(args.task)}"
+    if not os.path.isdir(path):
+        return f"{wanted}, and {path!r} is not a directory; {ext.how_to_create(args.task)}"
+    try:
+        return measure_external_pettingzoo(ext, path, config, seconds, warmup, args.seed, max_steps)
+    except ImportError as exc:
+        return (
+            f"{ext.module} is not importable from {path!r} ({exc}); {ext.how_to_create(args.task)}"
+        )
+    except RuntimeError as exc:
+        return f"{ext.module} from {path!r}: {exc}"
+
+
 def run(argv: list[str] | None = None) -> dict[str, Any]:
     """Runs the benchmark for ``argv`` (default ``sys.argv[1:]``) and returns every result."""
     parser = _parser()
@@ -431,14 +652,21 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     _print(
         "throughput (agent-steps/s = env steps x num_envs x n_agents / s)", *_sweep_table(sweep), ""
     )
+    single: dict[int, dict[str, Any]] = {}
+    if args.vs_pettingzoo or args.large:
+        # One-thread numbers by num_envs, from the sweep; num_envs=1 and sizes it ran only on
+        # more threads are measured now.
+        single = {r["num_envs"]: r for r in sweep if r["num_threads"] == 1}
+        for n in sorted({1, *args.num_envs} - set(single)):
+            single[n] = ours(task.default_config, n, 1)
 
     # 2. PettingZoo on the same configuration.
     if args.vs_pettingzoo:
-        results["pettingzoo"] = _vs_pettingzoo(args, task, resolved, sweep, ours)
+        results["pettingzoo"] = _vs_pettingzoo(args, task, resolved, single)
 
     # 3. The paper's large task.
     if args.large:
-        results["large"] = _large(args, task, ours)
+        results["large"] = _large(args, task, ours, single)
 
     # 4. Memory stays flat.
     if args.memory:
@@ -472,44 +700,57 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     return results
 
 
+def _note(task: Task) -> str:
+    ext = task.pettingzoo_external
+    return f" [{ext.note}]" if ext is not None else ""
+
+
+def _versions(pz: dict[str, Any]) -> str:
+    found = pz.get("versions") or {}
+    text = ", ".join(f"{k} {v}" for k, v in found.items())
+    return f" ({text}, from {pz['path']})" if text and pz.get("path") else ""
+
+
 def _vs_pettingzoo(
     args: argparse.Namespace,
     task: Task,
     resolved: Any,
-    sweep: list[dict[str, Any]],
-    ours: Callable[..., dict[str, Any]],
+    single: dict[int, dict[str, Any]],
 ) -> dict[str, Any]:
-    made = _pettingzoo_env(task, resolved)
-    if isinstance(made, str):
-        _print(f"PettingZoo comparison skipped: {made}", "")
-        return {"skipped": made}
-    env, kwargs = made
-    _print(f"PettingZoo parallel_env({kwargs}) for >= {args.pz_seconds:g} s ...")
-    pz = measure_pettingzoo(env, args.pz_seconds, min(args.warmup, 5), args.seed)
-    # Single-thread numbers from the sweep; sizes it did not run on one thread are run now.
-    single = {r["num_envs"]: r for r in sweep if r["num_threads"] == 1}
-    for n in sorted({1, *args.num_envs} - set(single)):
-        single[n] = ours(task.default_config, n, 1)
+    where = " in a subprocess" if task.pettingzoo_external is not None else ""
+    _print(f"PettingZoo on the same configuration{where}, >= {args.pz_seconds:g} s ...")
+    pz = _time_pettingzoo(args, task, resolved, args.pz_seconds, min(args.warmup, 5))
+    if isinstance(pz, str):
+        _print(f"PettingZoo comparison skipped: {pz}", "")
+        return {"skipped": pz}
     best = max(single.values(), key=lambda r: r["agent_steps_per_s"])
     ratio = {
         "best": best["agent_steps_per_s"] / pz["agent_steps_per_s"],
         "num_envs_1": single[1]["agent_steps_per_s"] / pz["agent_steps_per_s"],
     }
+    note = _note(task)
     _print(
+        f"  parallel_env({pz['kwargs']}){_versions(pz)}",
         f"  PettingZoo: {_fmt(pz['agent_steps_per_s'])} agent-steps/s "
         f"({pz['env_steps_per_s']:.1f} env steps/s, {pz['steps']} steps, "
         f"{pz['resets']} resets)",
         f"  ours, 1 thread, num_envs=1: {_fmt(single[1]['agent_steps_per_s'])} agent-steps/s"
-        f" -> {ratio['num_envs_1']:,.1f}x",
+        f" -> {ratio['num_envs_1']:,.1f}x{note}",
         f"  ours, 1 thread, num_envs={best['num_envs']} (best): "
-        f"{_fmt(best['agent_steps_per_s'])} agent-steps/s -> {ratio['best']:,.1f}x",
+        f"{_fmt(best['agent_steps_per_s'])} agent-steps/s -> {ratio['best']:,.1f}x{note}",
         "",
     )
-    return {"kwargs": kwargs, **pz, "ours_num_envs_1": single[1], "ours_best": best, "ratio": ratio}
+    out = {**pz, "ours_num_envs_1": single[1], "ours_best": best, "ratio": ratio}
+    if task.pettingzoo_external is not None:
+        out["note"] = task.pettingzoo_external.note
+    return out
 
 
 def _large(
-    args: argparse.Namespace, task: Task, ours: Callable[..., dict[str, Any]]
+    args: argparse.Namespace,
+    task: Task,
+    ours: Callable[..., dict[str, Any]],
+    single: dict[int, dict[str, Any]],
 ) -> dict[str, Any]:
     if task.large_config is None:
         _print(f"--large: {args.task} has no large configuration", "")
@@ -522,28 +763,51 @@ def _large(
         f"({mine['ms_per_step']:.3f} ms per {args.large_num_envs}-env step, "
         f"{_fmt(mine['agent_steps_per_s'])} agent-steps/s)"
     )
+    # Cost per agent-step, large over default: the default at its best one-thread num_envs.
+    best = max(single.values(), key=lambda r: r["agent_steps_per_s"])
+    per_agent = {
+        "default_us": 1e6 / best["agent_steps_per_s"],
+        "default_num_envs": best["num_envs"],
+        "large_us": 1e6 / mine["agent_steps_per_s"],
+        "large_num_envs": args.large_num_envs,
+    }
+    per_agent["ratio"] = per_agent["large_us"] / per_agent["default_us"]
+    target = ""
+    if task.large_target is not None:
+        per_agent["target"] = task.large_target
+        per_agent["target_met"] = per_agent["ratio"] <= task.large_target
+        met = "met" if per_agent["target_met"] else "NOT met"
+        target = f" (target <= {task.large_target:g}x: {met})"
+    out["us_per_agent_step"] = per_agent
+    _print(
+        f"  µs per agent-step, 1 thread: default {per_agent['default_us']:.3f} "
+        f"(num_envs={best['num_envs']}), large {per_agent['large_us']:.3f} "
+        f"(num_envs={args.large_num_envs}) -> large/default {per_agent['ratio']:.2f}x{target}"
+    )
     if args.vs_pettingzoo:
         with task.make(
             num_envs=1, seed=args.seed, preset=args.preset, **task.large_config
         ) as probe:
-            made = _pettingzoo_env(task, probe.config)
-        if isinstance(made, str):
-            _print(f"  PettingZoo skipped: {made}")
-            out["pettingzoo"] = {"skipped": made}
+            large_config = probe.config
+        # ~1 s per step: a handful of steps, one untimed warm-up unless --quick.
+        pz = _time_pettingzoo(
+            args,
+            task,
+            large_config,
+            math.inf,
+            0 if args.quick else 1,
+            max_steps=args.pz_large_steps,
+        )
+        if isinstance(pz, str):
+            _print(f"  PettingZoo skipped: {pz}")
+            out["pettingzoo"] = {"skipped": pz}
         else:
-            # ~1 s per step: a handful of steps, one untimed warm-up unless --quick.
-            pz = measure_pettingzoo(
-                made[0],
-                float("inf"),
-                0 if args.quick else 1,
-                args.seed,
-                max_steps=args.pz_large_steps,
-            )
             out["pettingzoo"] = pz
             out["ratio"] = pz["ms_per_env_step"] / mine["ms_per_env_step"]
             _print(
                 f"  PettingZoo: {pz['ms_per_env_step']:.1f} ms per env step "
-                f"({pz['steps']} steps) -> ours is {out['ratio']:,.0f}x faster"
+                f"({pz['steps']} steps, {_fmt(pz['agent_steps_per_s'])} agent-steps/s) "
+                f"-> ours is {out['ratio']:,.0f}x faster{_note(task)}"
             )
     _print("")
     return out

@@ -160,3 +160,171 @@ def test_draw_actions_covers_the_space() -> None:
     box = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
     b = bench.draw_actions(box, (10,), rng)
     assert b.shape == (10, 2) and b.dtype == np.float32 and np.abs(b).max() <= 2.0
+
+
+# -- waterworld ------------------------------------------------------------------------------
+PZ_ENV_VAR = "MADRL_PZ_WATERWORLD_PATH"
+
+# A stand-in for pettingzoo 1.25.0's waterworld_v4: enough of a ParallelEnv to be timed, and
+# strict about the counts it is built with; episodes end after 3 steps so resets happen.
+FAKE_WATERWORLD_V4 = """
+import gymnasium as gym
+import numpy as np
+
+
+class _Env:
+    def __init__(self, *, n_pursuers, n_evaders, n_poisons, n_coop, n_sensors, max_cycles, **rest):
+        self.possible_agents = [f"pursuer_{i}" for i in range(n_pursuers)]
+        self.agents = []
+        self._space = gym.spaces.Box(-1.0, 1.0, (2,), np.float32)
+        self._t = 0
+
+    def action_space(self, agent):
+        return self._space
+
+    def reset(self, seed=None, options=None):
+        self.agents, self._t = list(self.possible_agents), 0
+        return {}, {}
+
+    def step(self, actions):
+        assert set(actions) == set(self.agents)
+        self._t += 1
+        if self._t >= 3:
+            self.agents = []
+        return {}, {}, {}, {}, {}
+
+    def close(self):
+        pass
+
+
+def parallel_env(**kwargs):
+    return _Env(**kwargs)
+"""
+
+
+def _fake_pettingzoo(root: Path, init: str, waterworld_v4: str | None = None) -> Path:
+    """A ``pettingzoo`` package under ``root`` (a stand-in for a ``pip --target`` directory)."""
+    (root / "pettingzoo" / "sisl").mkdir(parents=True)
+    (root / "pettingzoo" / "__init__.py").write_text(init)
+    (root / "pettingzoo" / "sisl" / "__init__.py").write_text("")
+    if waterworld_v4 is not None:
+        (root / "pettingzoo" / "sisl" / "waterworld_v4.py").write_text(waterworld_v4)
+    return root
+
+
+def _assert_how_to_create(message: str) -> None:
+    assert "pip install --no-deps --target DIR" in message
+    assert "pettingzoo==1.25.0" in message and "'pymunk>=6,<7'" in message
+    assert "--pz-waterworld-path DIR" in message and PZ_ENV_VAR in message
+
+
+def test_waterworld_quick_run_structure(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.delenv(PZ_ENV_VAR, raising=False)
+    argv = [
+        "waterworld",
+        *TINY,
+        "--num-envs",
+        "1",
+        "3",
+        "--large",
+        "--large-num-envs",
+        "1",
+        "--memory",
+        "--memory-num-envs",
+        "2",
+        "--memory-steps",
+        "5",
+    ]
+    r = bench.run(argv)
+    assert r["task"] == "waterworld" and r["preset"] == "paper"
+    cfg = r["config"]
+    assert (cfg["n_pursuers"], cfg["n_evaders"], cfg["n_poison"]) == (8, 10, 10)
+    assert cfg["n_coop"] == 4 and cfg["n_sensors"] == 30
+    assert [(m["num_envs"], m["num_threads"]) for m in r["sweep"]] == [(1, 1), (3, 1)]
+    for m in r["sweep"]:
+        _check_measurement(m, m["num_envs"], 1)
+    assert "pettingzoo" not in r
+
+    large = r["large"]
+    assert large["config"] == {"n_pursuers": 100, "n_evaders": 200, "n_poison": 200}
+    assert large["ours"]["n_agents"] == 100 and large["ours"]["num_envs"] == 1
+    per_agent = large["us_per_agent_step"]
+    assert per_agent["default_num_envs"] in (1, 3) and per_agent["large_num_envs"] == 1
+    assert per_agent["default_us"] > 0 and per_agent["large_us"] > 0
+    assert per_agent["ratio"] == pytest.approx(per_agent["large_us"] / per_agent["default_us"])
+    assert per_agent["target"] == 3.0 and isinstance(per_agent["target_met"], bool)
+    assert "pettingzoo" not in large
+    assert r["memory"]["env_steps"] == 2 * 5
+
+
+def test_waterworld_vs_pettingzoo_without_a_path_is_skipped(
+    monkeypatch: pytest.MonkeyPatch, capsys
+) -> None:
+    monkeypatch.delenv(PZ_ENV_VAR, raising=False)
+    argv = ["waterworld", *TINY, "--num-envs", "1", "--vs-pettingzoo", "--large"]
+    argv += ["--large-num-envs", "1"]
+    r = bench.run(argv)
+    message = r["pettingzoo"]["skipped"]
+    assert "none was given" in message
+    _assert_how_to_create(message)
+    assert r["large"]["pettingzoo"]["skipped"] == message and "ratio" not in r["large"]
+    out = capsys.readouterr().out
+    assert "PettingZoo comparison skipped" in out and "PettingZoo skipped" in out
+
+
+def test_waterworld_vs_pettingzoo_import_failure_is_skipped(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A directory whose pettingzoo does not import, named by the environment variable.
+    fake = _fake_pettingzoo(tmp_path, "raise ImportError('fake pettingzoo, broken on purpose')")
+    monkeypatch.setenv(PZ_ENV_VAR, str(fake))
+    r = bench.run(["waterworld", *TINY, "--num-envs", "1", "--vs-pettingzoo"])
+    message = r["pettingzoo"]["skipped"]
+    assert "is not importable from" in message and "broken on purpose" in message
+    _assert_how_to_create(message)
+
+    missing = str(tmp_path / "missing")
+    argv = ["waterworld", *TINY, "--num-envs", "1", "--vs-pettingzoo"]
+    r = bench.run([*argv, "--pz-waterworld-path", missing])  # the option wins over the variable
+    assert (
+        "is not a directory" in r["pettingzoo"]["skipped"] and missing in r["pettingzoo"]["skipped"]
+    )
+
+
+def test_waterworld_vs_pettingzoo_subprocess_reports_ratios(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.delenv(PZ_ENV_VAR, raising=False)
+    fake = _fake_pettingzoo(tmp_path, "__version__ = '0.0.fake'\n", FAKE_WATERWORLD_V4)
+    argv = [
+        "waterworld",
+        *TINY,
+        "--num-envs",
+        "2",
+        "--vs-pettingzoo",
+        "--pz-seconds",
+        "0.05",
+        "--pz-waterworld-path",
+        str(fake),
+        "--large",
+        "--large-num-envs",
+        "1",
+        "--pz-large-steps",
+        "1",
+    ]
+    r = bench.run(argv)
+    pz = r["pettingzoo"]
+    # The subprocess imported the directory's pettingzoo, not the installed one.
+    assert pz["versions"]["pettingzoo"] == "0.0.fake"
+    assert pz["module_file"].startswith(str(tmp_path)) and pz["path"] == str(fake)
+    assert pz["kwargs"]["n_poisons"] == 10 and pz["kwargs"]["n_coop"] == 4
+    assert pz["steps"] >= 1 and pz["agent_steps"] == 8 * pz["steps"]
+    assert abs(pz["resets"] - pz["steps"] / 3) <= 1  # the fake's episodes last 3 steps
+    assert pz["agent_steps_per_s"] > 0
+    assert pz["ratio"]["best"] > 0 and pz["ratio"]["num_envs_1"] > 0
+    assert pz["ours_num_envs_1"]["num_envs"] == 1 and pz["ours_best"]["num_envs"] in (1, 2)
+    assert "equal counts" in pz["note"] and "physics-engine rewrite" in pz["note"]
+    large = r["large"]
+    assert large["pettingzoo"]["kwargs"]["n_pursuers"] == 100
+    assert large["pettingzoo"]["steps"] == 1 and large["pettingzoo"]["agent_steps"] == 100
+    assert large["ratio"] > 0

@@ -172,7 +172,8 @@ class VecEnv:
             raise ValueError(f"{name} must have shape {out.shape}, got {actions.shape}")
         if actions.dtype.kind not in "fiu":
             raise TypeError(f"{name} must be a real array, got dtype {actions.dtype}")
-        np.copyto(out, actions, casting="unsafe")
+        with np.errstate(over="ignore"):  # overflow to inf is reported just below
+            np.copyto(out, actions, casting="unsafe")
         if not np.isfinite(out).all():  # also catches float64 values that overflow float32
             raise ValueError(f"{name} must be finite (no NaN or inf)")
         return out

@@ -226,8 +226,9 @@ class WaterworldEnv(VecEnv):
         self._handle = handle[0]
         self._closed = False
         self.obs_shape = (cfg.obs_dim,)
-        # Declared bounds of REF (+-10); values stay far inside them.
-        self.single_observation_space = gym.spaces.Box(-10.0, 10.0, self.obs_shape, np.float32)
+        # REF declares +-10 (distances and speeds stay far inside); the id column reaches n.
+        high = float(max(10, cfg.n_pursuers))
+        self.single_observation_space = gym.spaces.Box(-10.0, high, self.obs_shape, np.float32)
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self._allocate()
 

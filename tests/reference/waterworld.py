@@ -392,6 +392,16 @@ class ReferenceWaterworld:
                     pos[idx, 0] = ox + reach
                     pos[idx, 1] = oy
 
+    def stop_at_walls(self, i):
+        """Clamp pursuer ``i`` into the arena, zeroing each clamped velocity component."""
+        for c in range(2):
+            if self.pursuer_pos[i, c] < 0:
+                self.pursuer_pos[i, c] = 0.0
+                self.pursuer_vel[i, c] = 0.0
+            elif self.pursuer_pos[i, c] > 1:
+                self.pursuer_pos[i, c] = 1.0
+                self.pursuer_vel[i, c] = 0.0
+
     def touches(self, i, pos, j, reach):
         """True iff pursuer ``i`` and object ``j`` (row of ``pos``) are within ``reach``."""
         dx = float(pos[j, 0]) - float(self.pursuer_pos[i, 0])
@@ -461,17 +471,14 @@ class ReferenceWaterworld:
 
         # 3. Walls (pursuers only): clamp each coordinate, zeroing that velocity component.
         for i in range(n_p):
-            for c in range(2):
-                if self.pursuer_pos[i, c] < 0:
-                    self.pursuer_pos[i, c] = 0.0
-                    self.pursuer_vel[i, c] = 0.0
-                elif self.pursuer_pos[i, c] > 1:
-                    self.pursuer_pos[i, c] = 1.0
-                    self.pursuer_vel[i, c] = 0.0
+            self.stop_at_walls(i)
 
-        # 4. Obstacle: pursuers, then food, then poison.
+        # 4. Obstacle: pursuers, then food, then poison.  A pursuer pushed out of the obstacle
+        # through a wall is stopped at the wall again (food and poison reflect off it later).
         for i in range(n_p):
             self.obstacle_collide(self.pursuer_pos, self.pursuer_vel, i, self.r_pursuer, -0.5)
+            if not self.ref_obstacle_no_pushout:
+                self.stop_at_walls(i)
         for j in range(self.n_food):
             self.obstacle_collide(self.food_pos, self.food_vel, j, self.r_food, -0.5)
         for j in range(self.n_poison):
