@@ -37,11 +37,11 @@ struct Group {
   std::vector<int> cursor;      // scratch: next free slot per bucket
 };
 
-// Upper bound of the angle under which a disc of radius w is seen from distance d > w
-// (asin(w/d) <= tan(asin(w/d))), capped at a right angle.
-double HalfAngleBound(double w, double d) {
-  const double x = w / d;
-  return x >= 0.7 ? kPi / 2 : x / std::sqrt(1.0 - x * x);
+// Upper bound of the half-angle under which a disc of radius w is seen from squared distance
+// d2 > w^2: asin(w/d) <= tan(asin(w/d)) = w / sqrt(d2 - w^2), capped at a right angle.
+double HalfAngleBound(double w, double d2) {
+  const double t = w / std::sqrt(d2 - w * w);
+  return std::min(t, kPi / 2);
 }
 
 // Cheap atan2 with error below 0.005 rad: only used to choose candidate rays, never as a value.
@@ -457,14 +457,14 @@ class WaterworldWorld {
     const double dx = pos.x - p.x, dy = pos.y - p.y;
     const double d2 = dx * dx + dy * dy;
     if (d2 > reach * reach * (1.0 + 1e-9)) return;
-    const double d = std::sqrt(d2);
     int k0 = 0, k1 = k_rays - 1;  // candidate rays, inclusive: all of them when very close
-    if (d > w * (1.0 + 1e-9)) {
+    if (d2 > w * w * (1.0 + 1e-6)) {
       const double rays_per_radian = k_rays / (2.0 * kPi);
       const double theta = RoughAtan2(dy, dx);  // in [-pi, pi], so k0 >= -k_rays
-      const double half = HalfAngleBound(w, d) + kAngleSlack;
-      k0 = static_cast<int>(std::floor((theta - half) * rays_per_radian));
-      k1 = static_cast<int>(std::ceil((theta + half) * rays_per_radian));
+      const double half = HalfAngleBound(w, d2) + kAngleSlack;
+      // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
+      k0 = static_cast<int>(std::ceil((theta - half) * rays_per_radian));
+      k1 = static_cast<int>(std::floor((theta + half) * rays_per_radian));
       if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
     }
     for (int kk = k0; kk <= k1; ++kk) {
