@@ -33,9 +33,9 @@ sanitize: clean
 # ThreadSanitizer on a small C++ driver (Python cannot host TSan): races in the worker pool.
 tsan:
 	mkdir -p build
-	g++ -std=c++17 -O1 -g -fsanitize=thread -pthread -Icsrc tests/native/tsan_pursuit.cpp \
-	  csrc/pursuit.cpp csrc/common.cpp -o build/tsan_pursuit
-	TSAN_OPTIONS=halt_on_error=1 build/tsan_pursuit
+	g++ -std=c++17 -O1 -g -fsanitize=thread -pthread -Icsrc tests/native/tsan_kernels.cpp \
+	  csrc/pursuit.cpp csrc/waterworld.cpp csrc/common.cpp -o build/tsan_kernels
+	TSAN_OPTIONS=halt_on_error=1 build/tsan_kernels
 
 clean:
 	rm -rf build madrl_fast/_madrl*.so madrl_fast/_madrl.cpp *.egg-info

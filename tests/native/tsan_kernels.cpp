@@ -1,0 +1,59 @@
+// ThreadSanitizer driver (`make tsan`): steps 2-thread Pursuit and Waterworld handles through
+// thousands of steps and autoresets so that any data race in the pool or a kernel is reported.
+#include <cstdio>
+#include <vector>
+#include "madrl.h"
+// Waterworld the same way: 2 threads, autoresets every 40 steps.
+static int RunWaterworld() {
+  MadrlWaterworldConfig c{};
+  c.num_envs = 9; c.num_threads = 2; c.seed = 2; c.n_pursuers = 6; c.n_evaders = 8;
+  c.n_poison = 8; c.n_coop = 1; c.n_sensors = 16; c.max_cycles = 40; c.sensor_range = 0.2f;
+  c.radius = 0.015f; c.obstacle_radius = 0.2f; c.obstacle_x = 0.5f; c.obstacle_y = 0.5f;
+  c.food_reward = 10; c.poison_reward = -1; c.encounter_reward = 0.01f;
+  c.control_penalty = -0.5f; c.action_scale = 0.01f; c.evader_speed = 0.01f;
+  c.poison_speed = 0.01f; c.local_ratio = 1; c.random_obstacle = 1; c.speed_features = 1;
+  c.include_id = 1; c.team_reward_sum = 1; c.reset_advances_one_step = 1;
+  MadrlWaterworld* env = nullptr;
+  if (madrl_waterworld_create(&c, &env)) { std::puts(madrl_last_error()); return 1; }
+  const int N = 9 * 6; const int D = 7 * 16 + 3;
+  std::vector<float> obs(N * D), fobs(N * D), rew(N), epr(N), epl(N), epg(9), act(2 * N);
+  std::vector<uint8_t> te(9), tr(9); std::vector<int32_t> food(9), poison(9), len(9), ef(9), ep(9);
+  MadrlWaterworldStepOut out{obs.data(), fobs.data(), rew.data(), te.data(), tr.data(),
+                             food.data(), poison.data(), epr.data(), epl.data(), epg.data(),
+                             len.data(), ef.data(), ep.data()};
+  madrl_waterworld_reset(env, 1, 3, obs.data());
+  for (int t = 0; t < 2000; ++t) {
+    for (int r = 0; r < 2 * N; ++r) act[r] = ((r * 13 + t * 7) % 21 - 10) / 10.0f;
+    if (madrl_waterworld_step(env, act.data(), &out)) { std::puts(madrl_last_error()); return 1; }
+  }
+  madrl_waterworld_destroy(env);
+  return 0;
+}
+
+int main() {
+  if (RunWaterworld() != 0) return 1;
+  MadrlPursuitConfig c{};
+  c.num_envs = 37; c.num_threads = 2; c.seed = 1; c.x_size = 16; c.y_size = 16;
+  c.n_pursuers = 8; c.n_evaders = 30; c.obs_range = 7; c.n_catch = 2; c.max_cycles = 50;
+  c.map_kind = 0; c.step_order = 0; c.obs_layout = 2; c.spawn_rule = 1;
+  c.tag_reward = 0.01f; c.catch_reward = 5; c.local_ratio = 1; c.constraint_window = 1;
+  c.obstacle_value = 1; c.layer_norm = 1; c.surround = 1;
+  MadrlPursuit* env = nullptr;
+  if (madrl_pursuit_create(&c, nullptr, &env)) { std::puts(madrl_last_error()); return 1; }
+  const int N = 37 * 8; const int D = 7 * 7 * 3;
+  std::vector<float> obs(N * D), fobs(N * D), rew(N), epr(N), epl(N), epg(37);
+  std::vector<uint8_t> te(37), tr(37); std::vector<int32_t> cap(37), len(37), ecap(37), act(N);
+  MadrlPursuitStepOut out{obs.data(), fobs.data(), rew.data(), te.data(), tr.data(), cap.data(),
+                          epr.data(), epl.data(), epg.data(), len.data(), ecap.data()};
+  madrl_pursuit_reset(env, 1, 3, obs.data());
+  for (int t = 0; t < 3000; ++t) {
+    for (int r = 0; r < N; ++r) act[r] = (r * 7 + t) % 5;
+    if (madrl_pursuit_step(env, act.data(), nullptr, &out)) { std::puts(madrl_last_error()); return 1; }
+  }
+  act[5] = 9;  // an error raised inside the pool path must come back as a status
+  int st = madrl_pursuit_step(env, act.data(), nullptr, &out);
+  std::printf("bad step status %d: %s\n", st, madrl_last_error());
+  madrl_pursuit_destroy(env);
+  if (st != MADRL_ERR_ARG) return 1;
+  std::puts("ok");
+}
