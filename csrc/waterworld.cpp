@@ -55,6 +55,16 @@ double RoughAtan2(double y, double x) {
   return y < 0 ? -a : a;
 }
 
+// floor and ceil for |x| < 2^31 without a libm call (baseline x86-64 has no SSE4.1 round).
+int FloorInt(double x) {
+  const int i = static_cast<int>(x);  // truncates toward zero
+  return i > x ? i - 1 : i;
+}
+int CeilInt(double x) {
+  const int i = static_cast<int>(x);
+  return i < x ? i + 1 : i;
+}
+
 int ObsDim(const MadrlWaterworldConfig& c) {
   return (c.speed_features ? 7 : 4) * c.n_sensors + 2 + (c.include_id ? 1 : 0);
 }
@@ -310,7 +320,8 @@ class WaterworldWorld {
   }
 
   int CellIndex(double v) const {
-    return std::clamp(static_cast<int>(std::floor(v * grid_)), 0, grid_ - 1);
+    // Truncation equals floor after the clamp (negative values land in cell 0 either way).
+    return std::clamp(static_cast<int>(std::clamp(v, -1.0, 2.0) * grid_), 0, grid_ - 1);
   }
 
   // Counting sort of a group's items into grid buckets (no allocation).
@@ -463,8 +474,8 @@ class WaterworldWorld {
       const double theta = RoughAtan2(dy, dx);  // in [-pi, pi], so k0 >= -k_rays
       const double half = HalfAngleBound(w, d2) + kAngleSlack;
       // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
-      k0 = static_cast<int>(std::ceil((theta - half) * rays_per_radian));
-      k1 = static_cast<int>(std::floor((theta + half) * rays_per_radian));
+      k0 = CeilInt((theta - half) * rays_per_radian);
+      k1 = FloorInt((theta + half) * rays_per_radian);
       if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
     }
     for (int kk = k0; kk <= k1; ++kk) {
