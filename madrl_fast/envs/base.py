@@ -158,11 +158,56 @@ class VecEnv:
         if not 0 <= index < self.num_envs:
             raise IndexError(f"index must be in [0, {self.num_envs}), got {index}")
 
-    def _flags(self, terminated: np.ndarray, truncated: np.ndarray) -> tuple:
-        """Bool views of the kernel's uint8 flags, and their union in the ``_done`` buffer."""
-        term, trunc = terminated.view(bool), truncated.view(bool)
+    def _allocate_step_buffers(
+        self, ctype: str, step_counters: dict[str, str], episode_counters: dict[str, str]
+    ) -> None:
+        """Allocates, once, every buffer the kernel's step writes and the struct pointing at them.
+
+        ``step_counters`` / ``episode_counters`` name the task's extra per-env int32 outputs:
+        struct field -> key in ``info`` / in ``info["episode"]``.
+        """
+        from madrl_fast import _native
+
+        n, a = self.num_envs, self.num_agents
+        self._obs = np.zeros((n, a, *self.obs_shape), np.float32)
+        self._obs_ptr = _native.pointer(self._obs)
+        self._done = np.zeros(n, bool)
+        per_row = {
+            "final_obs": self._obs.shape,
+            "rewards": (n, a),
+            "episode_return": (n, a),
+            "episode_local_return": (n, a),
+            "episode_global_return": (n,),
+        }
+        fields: dict[str, np.ndarray] = {"obs": self._obs}
+        fields.update({name: np.zeros(shape, np.float32) for name, shape in per_row.items()})
+        fields.update({name: np.zeros(n, np.uint8) for name in ("terminated", "truncated")})
+        for name in ("episode_length", *step_counters, *episode_counters):
+            fields[name] = np.zeros(n, np.int32)
+        self._out, self._out_buffers = _native.pointer_struct(ctype, fields)
+        self._final_obs, self._rewards = fields["final_obs"], fields["rewards"]
+        self._terminated, self._truncated = fields["terminated"], fields["truncated"]
+        self._counters = {key: fields[name] for name, key in step_counters.items()}
+        self._episode = {
+            "return": fields["episode_return"],
+            "local_return": fields["episode_local_return"],
+            "global_return": fields["episode_global_return"],
+            "length": fields["episode_length"],
+            **{key: fields[name] for name, key in episode_counters.items()},
+        }
+
+    def _step_result(self) -> tuple:
+        """``(obs, rewards, terminated, truncated, info)``: views of what the kernel just wrote."""
+        term, trunc = self._terminated.view(bool), self._truncated.view(bool)
         np.logical_or(term, trunc, out=self._done)
-        return term, trunc
+        info = {
+            "final_obs": self._final_obs,
+            "_final_obs": self._done,
+            "episode": self._episode,
+            "_episode": self._done,
+            **self._counters,
+        }
+        return self._obs, self._rewards, term, trunc, info
 
     @staticmethod
     def _continuous_actions(actions: Any, out: np.ndarray, name: str = "actions") -> np.ndarray:

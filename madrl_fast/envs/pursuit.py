@@ -330,48 +330,15 @@ class PursuitEnv(VecEnv):
         self._allocate()
 
     def _allocate(self) -> None:
+        self._allocate_step_buffers(
+            "MadrlPursuitStepOut *", {"captures": "captures"}, {"episode_captures": "captures"}
+        )
         n, a = self.num_envs, self.num_agents
-        self._obs = np.zeros((n, a, *self.obs_shape), np.float32)
-        self._final_obs = np.zeros_like(self._obs)
-        self._rewards = np.zeros((n, a), np.float32)
-        self._terminated = np.zeros(n, np.uint8)
-        self._truncated = np.zeros(n, np.uint8)
-        self._done = np.zeros(n, bool)
-        self._captures = np.zeros(n, np.int32)
-        self._ep_return = np.zeros((n, a), np.float32)
-        self._ep_local = np.zeros((n, a), np.float32)
-        self._ep_global = np.zeros(n, np.float32)
-        self._ep_length = np.zeros(n, np.int32)
-        self._ep_captures = np.zeros(n, np.int32)
         self._actions = np.zeros((n, a), np.int32)
         self._evader_actions = np.zeros((n, self.config.n_evaders), np.int32)
         # cdata cached once: stepping never re-wraps a buffer.
-        self._obs_ptr = _native.pointer(self._obs)
         self._actions_ptr = _native.pointer(self._actions)
         self._evader_ptr = _native.pointer(self._evader_actions)
-        self._out, self._out_buffers = _native.pointer_struct(
-            "MadrlPursuitStepOut *",
-            {
-                "obs": self._obs,
-                "final_obs": self._final_obs,
-                "rewards": self._rewards,
-                "terminated": self._terminated,
-                "truncated": self._truncated,
-                "captures": self._captures,
-                "episode_return": self._ep_return,
-                "episode_local_return": self._ep_local,
-                "episode_global_return": self._ep_global,
-                "episode_length": self._ep_length,
-                "episode_captures": self._ep_captures,
-            },
-        )
-        self._episode = {
-            "return": self._ep_return,
-            "local_return": self._ep_local,
-            "global_return": self._ep_global,
-            "length": self._ep_length,
-            "captures": self._ep_captures,
-        }
 
     # -- VecEnv hooks ------------------------------------------------------------------------
     def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
@@ -402,15 +369,7 @@ class PursuitEnv(VecEnv):
         _native.check(
             lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr, self._out)
         )
-        terminated, truncated = self._flags(self._terminated, self._truncated)
-        info = {
-            "final_obs": self._final_obs,
-            "_final_obs": self._done,
-            "episode": self._episode,
-            "_episode": self._done,
-            "captures": self._captures,
-        }
-        return self._obs, self._rewards, terminated, truncated, info
+        return self._step_result()
 
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)

@@ -233,50 +233,13 @@ class WaterworldEnv(VecEnv):
         self._allocate()
 
     def _allocate(self) -> None:
-        n, a = self.num_envs, self.num_agents
-        self._obs = np.zeros((n, a, *self.obs_shape), np.float32)
-        self._final_obs = np.zeros_like(self._obs)
-        self._rewards = np.zeros((n, a), np.float32)
-        self._terminated = np.zeros(n, np.uint8)
-        self._truncated = np.zeros(n, np.uint8)
-        self._done = np.zeros(n, bool)
-        self._food = np.zeros(n, np.int32)
-        self._poison = np.zeros(n, np.int32)
-        self._ep_return = np.zeros((n, a), np.float32)
-        self._ep_local = np.zeros((n, a), np.float32)
-        self._ep_global = np.zeros(n, np.float32)
-        self._ep_length = np.zeros(n, np.int32)
-        self._ep_food = np.zeros(n, np.int32)
-        self._ep_poison = np.zeros(n, np.int32)
-        self._actions = np.zeros((n, a, ACTION_DIM), np.float32)
-        self._obs_ptr = _native.pointer(self._obs)
-        self._actions_ptr = _native.pointer(self._actions)
-        self._out, self._out_buffers = _native.pointer_struct(
+        self._allocate_step_buffers(
             "MadrlWaterworldStepOut *",
-            {
-                "obs": self._obs,
-                "final_obs": self._final_obs,
-                "rewards": self._rewards,
-                "terminated": self._terminated,
-                "truncated": self._truncated,
-                "food_caught": self._food,
-                "poison_caught": self._poison,
-                "episode_return": self._ep_return,
-                "episode_local_return": self._ep_local,
-                "episode_global_return": self._ep_global,
-                "episode_length": self._ep_length,
-                "episode_food": self._ep_food,
-                "episode_poison": self._ep_poison,
-            },
+            {"food_caught": "food_caught", "poison_caught": "poison_caught"},
+            {"episode_food": "food_caught", "episode_poison": "poison_caught"},
         )
-        self._episode = {
-            "return": self._ep_return,
-            "local_return": self._ep_local,
-            "global_return": self._ep_global,
-            "length": self._ep_length,
-            "food_caught": self._ep_food,
-            "poison_caught": self._ep_poison,
-        }
+        self._actions = np.zeros((self.num_envs, self.num_agents, ACTION_DIM), np.float32)
+        self._actions_ptr = _native.pointer(self._actions)
 
     def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
         _native.check(
@@ -290,16 +253,7 @@ class WaterworldEnv(VecEnv):
         """``actions``: floats ``(num_envs, n_pursuers, 2)``, finite."""
         self._continuous_actions(actions, self._actions)
         _native.check(lib.madrl_waterworld_step(self._handle, self._actions_ptr, self._out))
-        terminated, truncated = self._flags(self._terminated, self._truncated)
-        info = {
-            "final_obs": self._final_obs,
-            "_final_obs": self._done,
-            "episode": self._episode,
-            "_episode": self._done,
-            "food_caught": self._food,
-            "poison_caught": self._poison,
-        }
-        return self._obs, self._rewards, terminated, truncated, info
+        return self._step_result()
 
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)
