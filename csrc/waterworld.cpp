@@ -88,6 +88,8 @@ class WaterworldWorld {
     // Cells of at least reach / kGridSpan, searched kGridSpan cells around the pursuer's: finer
     // cells than the reach skip more of the arena when it is crowded.
     grid_ = std::max(1, std::min(256, static_cast<int>(kGridSpan / reach)));
+    // Contacts (pursuer radius + food radius at most) need only the cells that distance spans.
+    contact_span_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_)));
     for (Group* g : {&pursuers_, &food_, &poison_}) {
       g->cell_start.assign(grid_ * grid_ + 1, 0);
       g->cursor.assign(grid_ * grid_, 0);
@@ -338,20 +340,28 @@ class WaterworldWorld {
     for (int j = 0; j < n; ++j) g->items[g->cursor[g->cell_of[j]]++] = j;
   }
 
-  // Calls fn(j) for every item of `g` in the grid neighbourhood of `p`.
+  // Calls fn(j) for every item of `g` within `span` cells of p's cell (span = kGridSpan covers
+  // the sensing reach; contacts, far shorter than a cell, need only span 1).  The cells of one
+  // grid column are consecutive buckets, so each column is one contiguous run of items.
   template <typename Fn>
-  void ForNear(const Group& g, const Vec2& p, Fn&& fn) const {
+  void ForNear(const Group& g, const Vec2& p, Fn&& fn, int span = kGridSpan) const {
     const int cx = CellIndex(p.x), cy = CellIndex(p.y);
-    for (int x = std::max(0, cx - kGridSpan); x <= std::min(grid_ - 1, cx + kGridSpan); ++x)
-      for (int y = std::max(0, cy - kGridSpan); y <= std::min(grid_ - 1, cy + kGridSpan); ++y) {
-        const int c = x * grid_ + y;
-        for (int k = g.cell_start[c]; k < g.cell_start[c + 1]; ++k) fn(g.items[k]);
-      }
+    const int y0 = std::max(0, cy - span), y1 = std::min(grid_ - 1, cy + span);
+    const int* items = g.items.data();
+    const int* start = g.cell_start.data();
+    for (int x = std::max(0, cx - span); x <= std::min(grid_ - 1, cx + span); ++x) {
+      const int end = start[x * grid_ + y1 + 1];
+      for (int k = start[x * grid_ + y0]; k < end; ++k) fn(items[k]);
+    }
   }
 
-  bool Touches(const Vec2& pursuer, const Vec2& obj, double contact) const {
+  // Contact test of the reference (sqrt compared with the contact distance), behind a cheap
+  // conservative rejection of pairs that are clearly apart.
+  static bool Touches(const Vec2& pursuer, const Vec2& obj, double contact) {
     const double dx = obj.x - pursuer.x, dy = obj.y - pursuer.y;
-    return std::sqrt(dx * dx + dy * dy) <= contact;
+    const double d2 = dx * dx + dy * dy;
+    if (d2 > contact * contact * (1.0 + 1e-9)) return false;
+    return std::sqrt(d2) <= contact;
   }
 
   // Step 5 for one object class: per-item touch counts, each pursuer's "touching any" flag and
@@ -363,12 +373,15 @@ class WaterworldWorld {
     for (int i = 0; i < cfg_.n_pursuers; ++i) {
       const Vec2& p = pursuers_.pos[i];
       bool touching = false;
-      ForNear(g, p, [&](int j) {
-        if (Touches(p, g.pos[j], contact)) {
-          ++(*touches)[j];
-          touching = true;
-        }
-      });
+      ForNear(
+          g, p,
+          [&](int j) {
+            if (Touches(p, g.pos[j], contact)) {
+              ++(*touches)[j];
+              touching = true;
+            }
+          },
+          contact_span_);
       (*any)[i] = touching;
     }
     int caught = 0;
@@ -377,9 +390,12 @@ class WaterworldWorld {
       const Vec2& p = pursuers_.pos[i];
       bool ate = false;
       if ((*any)[i])
-        ForNear(g, p, [&](int j) {
-          ate = ate || ((*touches)[j] >= needed && Touches(p, g.pos[j], contact));
-        });
+        ForNear(
+            g, p,
+            [&](int j) {
+              ate = ate || ((*touches)[j] >= needed && Touches(p, g.pos[j], contact));
+            },
+            contact_span_);
       (*caught_any)[i] = ate;
     }
     return caught;
@@ -533,6 +549,7 @@ class WaterworldWorld {
   Group pursuers_, food_, poison_;
   std::vector<Vec2> rays_;
   int grid_ = 1;
+  int contact_span_ = 1;
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
