@@ -1,0 +1,316 @@
+"""PS-TRPO trainer and evaluation: learning on a tiny Pursuit, exact resume, atomic checkpoints,
+the time budget, the generated CLI and the evaluation JSON."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from madrl_fast import evaluate, train
+from madrl_fast.evaluate import evaluate_policy
+from madrl_fast.nets import flat_params
+from madrl_fast.train import TrainConfig, parse_args, read_metrics
+
+# 8x8 map, 3 pursuers, 8 evaders caught by 2 pursuers on their cell, 50-step episodes.
+LEARNING_ENV = dict(
+    x_size=8, y_size=8, n_pursuers=3, n_evaders=8, max_cycles=50, obs_range=5,
+    surround=False, n_catch=2,
+)  # fmt: skip
+# Even smaller, with 5-step episodes so that rollouts and replays cross episode ends.
+TINY_ENV = dict(x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5, obs_range=3)
+TINY_WATERWORLD = dict(n_pursuers=2, n_evaders=2, n_poison=2, n_coop=1, n_sensors=4, max_cycles=5)
+TIMING_COLUMNS = {"wall_time_s", "agent_steps_per_s", "sample_agent_steps_per_s"}
+
+
+def tiny_config(run_dir: Path, **overrides: Any) -> TrainConfig:
+    settings: dict[str, Any] = dict(
+        env_options=dict(TINY_ENV),
+        num_envs=3,
+        batch_size=3 * 2 * 4,  # T = 4 steps
+        iterations=3,
+        hidden=(16,),
+        eval_episodes=3,
+        log_every=1000,
+        run_dir=str(run_dir),
+    )
+    settings.update(overrides)
+    return TrainConfig(**settings)
+
+
+def run_quiet(config: TrainConfig, capsys: pytest.CaptureFixture) -> dict[str, Any]:
+    result = train.train(config)
+    capsys.readouterr()
+    return result
+
+
+# ------------------------------------------------------------------------------------------------
+# learning
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
+    # T = 2400 / (16 * 3) = 50 = max_cycles: every iteration completes about 16 episodes.
+    config = TrainConfig(
+        env_options=dict(LEARNING_ENV),
+        num_envs=16,
+        batch_size=2400,
+        iterations=12,
+        seed=seed,
+        eval_episodes=48,
+        log_every=1000,
+        run_dir=str(tmp_path / "run"),
+    )
+    result = run_quiet(config, capsys)
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
+    assert [r["iteration"] for r in rows] == list(range(1, 13))
+    assert [r["agent_steps"] for r in rows] == [2400 * i for i in range(1, 13)]
+    assert result["agent_steps"] == 12 * 2400
+    assert rows[0]["episodes"] >= 16
+    first = rows[0]["global_return"]
+    last = np.mean([r["global_return"] for r in rows[-3:]])
+    assert last > first + 0.5, [round(r["global_return"], 2) for r in rows]
+    assert all(r["kl"] <= config.max_kl * 1.0001 for r in rows)
+    # The trained policy also beats the random one in the final evaluation.
+    assert result["eval"]["mean_return"] > result["eval"]["random"]["mean_return"]
+
+
+# ------------------------------------------------------------------------------------------------
+# exact resume
+
+
+def _final_state(run_dir: Path) -> tuple[torch.Tensor, dict, list[dict]]:
+    run = train.load_run(run_dir)
+    rows = read_metrics(run_dir / "metrics.csv")
+    # NaN (no episode completed) compares unequal to itself: map it to None.
+    rows = [
+        {k: None if v != v else v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows
+    ]
+    return flat_params(run["policy"]), run["checkpoint"]["baseline"], rows
+
+
+@pytest.mark.parametrize(
+    "env, baseline, killed_after",
+    [
+        ("pursuit", "linear", 1),  # resumes mid reset period: the env is replayed
+        ("pursuit", "linear", 2),  # resumes on a seeded reset
+        ("pursuit", "mlp", 1),  # the MLP baseline's optimiser and shuffling state
+        ("waterworld", "linear", 1),  # Box actions in the replay log
+    ],
+)
+def test_resume_continues_bit_for_bit(tmp_path, capsys, env, baseline, killed_after):
+    options = dict(TINY_ENV) if env == "pursuit" else dict(TINY_WATERWORLD)
+    common = dict(env=env, env_options=options, baseline=baseline, env_reset_every=2, seed=3)
+    run_quiet(tiny_config(tmp_path / "full", **common), capsys)
+    run_quiet(tiny_config(tmp_path / "split", iterations=killed_after, **common), capsys)
+    resumed = run_quiet(
+        TrainConfig(resume=str(tmp_path / "split"), iterations=3, eval_episodes=3), capsys
+    )
+    assert resumed["iteration"] == 3
+
+    params_full, baseline_full, rows_full = _final_state(tmp_path / "full")
+    params_split, baseline_split, rows_split = _final_state(tmp_path / "split")
+    assert torch.equal(params_full, params_split)
+    if baseline == "linear":
+        assert torch.equal(baseline_full["coeffs"], baseline_split["coeffs"])
+    else:
+        for key, value in baseline_full["net"].items():
+            assert torch.equal(value, baseline_split["net"][key])
+    assert rows_full == rows_split
+    eval_full = json.loads((tmp_path / "full" / "eval.json").read_text())
+    eval_split = json.loads((tmp_path / "split" / "eval.json").read_text())
+    assert eval_full["returns"] == eval_split["returns"]
+
+
+def test_resume_differs_without_the_replay(tmp_path, capsys, monkeypatch):
+    # Guards the test above: skipping the replay (fresh reset instead) must change the result.
+    common = dict(env_reset_every=3, seed=3)
+    run_quiet(tiny_config(tmp_path / "full", **common), capsys)
+    run_quiet(tiny_config(tmp_path / "split", iterations=1, **common), capsys)
+    monkeypatch.setattr(train, "_replay", lambda env, seed, actions: env.reset(seed=seed + 1)[0])
+    run_quiet(TrainConfig(resume=str(tmp_path / "split"), iterations=3), capsys)
+    assert not torch.equal(_final_state(tmp_path / "full")[0], _final_state(tmp_path / "split")[0])
+
+
+def test_fresh_run_refuses_an_existing_run_dir(tmp_path, capsys):
+    run_quiet(tiny_config(tmp_path / "run", iterations=1), capsys)
+    with pytest.raises(FileExistsError, match="resume"):
+        train.train(tiny_config(tmp_path / "run", iterations=1))
+
+
+# ------------------------------------------------------------------------------------------------
+# checkpoints
+
+
+def test_checkpoint_is_complete_and_leaves_no_temp_files(tmp_path, capsys):
+    run_quiet(tiny_config(tmp_path / "run", iterations=2), capsys)
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert checkpoint["iteration"] == 2
+    assert checkpoint["agent_steps"] == 2 * 24
+    for key in ("policy", "baseline", "torch_rng", "action_log", "time_offset"):
+        assert key in checkpoint
+    names = sorted(p.name for p in (tmp_path / "run").iterdir())
+    assert names == ["checkpoint.pt", "config.json", "eval.json", "metrics.csv"]
+
+
+def test_failed_checkpoint_write_keeps_the_previous_file(tmp_path, monkeypatch):
+    path = tmp_path / "checkpoint.pt"
+    train.save_checkpoint(path, {"iteration": 1, "w": torch.arange(1000)})
+    before = path.read_bytes()
+
+    def broken_save(obj: Any, f: Any) -> None:
+        f.write(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(train.torch, "save", broken_save)
+    with pytest.raises(OSError, match="disk full"):
+        train.save_checkpoint(path, {"iteration": 2})
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
+
+
+# ------------------------------------------------------------------------------------------------
+# time budget
+
+
+def test_time_budget_stops_early_and_still_evaluates(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    argv = ["--run-dir", str(run_dir), "--iterations", "1000000", "--num-envs", "3"]
+    argv += ["--batch-size", "24", "--hidden", "16", "--eval-episodes", "3"]
+    argv += ["--time-budget-minutes", str(1.5 / 60), "--log-every", "1000000"]
+    argv += [f"--env-option={k}={v}" for k, v in TINY_ENV.items()]
+    result = train.main(argv)
+    capsys.readouterr()
+    assert result["stop_reason"] == "time_budget"
+    assert 1 <= result["iteration"] < 1000000
+    saved = json.loads((run_dir / "eval.json").read_text())
+    assert saved["stop_reason"] == "time_budget"
+    assert saved["iteration"] == result["iteration"] and saved["episodes"] == 3
+    checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
+    assert checkpoint["iteration"] == result["iteration"]
+    assert len(read_metrics(run_dir / "metrics.csv")) == result["iteration"]
+
+
+# ------------------------------------------------------------------------------------------------
+# command line
+
+
+def test_cli_flags_map_onto_the_config(tmp_path):
+    config = parse_args(
+        [
+            "--env", "waterworld", "--num-envs", "4", "--seed", "7", "--baseline", "mlp",
+            "--env-option", "n_pursuers=3", "--env-option", "sensor_range=0.3",
+            "--env-option", "random_obstacle=False", "--env-option", "map_kind=complex",
+            "--env-option", "n_pursuers=5", "--hidden", "32", "16", "--bootstrap-truncation",
+            "--reward", "global", "--time-budget-minutes", "0.5", "--max-kl", "0.02",
+        ]
+    )  # fmt: skip
+    assert config.env == "waterworld" and config.num_envs == 4 and config.seed == 7
+    assert config.env_options == {
+        "n_pursuers": 5,  # repeated key: the last wins
+        "sensor_range": 0.3,
+        "random_obstacle": False,
+        "map_kind": "complex",  # not a Python literal: kept as a string
+    }
+    assert config.hidden == (32, 16) and config.bootstrap_truncation is True
+    assert config.reward == "global" and config.baseline == "mlp"
+    assert config.time_budget_minutes == 0.5 and config.max_kl == 0.02
+    assert parse_args([]) == TrainConfig()
+    help_text = " ".join(train.build_parser().format_help().split())
+    assert "--env-option KEY=VALUE" in help_text and "--no-bootstrap-truncation" in help_text
+    assert "Agent-steps per iteration (paper 24000)" in help_text  # the field's docstring
+    assert parse_args(["--resume", str(tmp_path), "--iterations", "9"]).iterations == 9
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["--env-option", "x_size"],  # no '='
+        ["--env-option", "=3"],
+        ["--reward", "team"],
+        ["--num-envs", "0"],
+        ["--resume", "somewhere", "--gamma", "0.9"],  # learning settings are fixed on resume
+    ],
+)
+def test_cli_rejects_bad_arguments(argv, capsys):
+    with pytest.raises(SystemExit):
+        parse_args(argv)
+    assert "error" in capsys.readouterr().err
+
+
+def test_gru_policy_is_reported_as_not_implemented(tmp_path):
+    with pytest.raises(NotImplementedError, match="gru"):
+        train.train(tiny_config(tmp_path / "run", policy="gru"))
+    assert not (tmp_path / "run").exists()  # refused before anything was written
+
+
+def test_cnn_policy_trains_on_image_observations(tmp_path, capsys):
+    options = dict(TINY_ENV, obs_range=5, obs_layout="image_xy")
+    result = run_quiet(tiny_config(tmp_path / "run", policy="cnn", env_options=options), capsys)
+    assert result["iteration"] == 3 and math.isfinite(result["eval"]["mean_return"])
+
+
+# ------------------------------------------------------------------------------------------------
+# evaluation
+
+
+class _FixedEpisodesEnv:
+    """Env 0's episodes last 1 step and return 1; env 1's last 3 steps and return 10."""
+
+    num_envs, num_agents = 2, 1
+    lengths, values = np.array([1, 3]), np.array([1.0, 10.0], np.float32)
+
+    def reset(self, seed: int | None = None) -> tuple[np.ndarray, dict]:
+        self.t = np.zeros(2, np.int64)
+        return np.zeros((2, 1, 1), np.float32), {}
+
+    def step(self, actions: np.ndarray) -> tuple:
+        self.t += 1
+        done = self.t % self.lengths == 0
+        info = {"_episode": done, "episode": {"global_return": self.values.copy()}}
+        return np.zeros((2, 1, 1), np.float32), np.zeros((2, 1)), done, done, info
+
+
+class _CountingPolicy:
+    def __init__(self) -> None:
+        self.resets: list[Any] = []
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(obs.shape[:2], np.int32)
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        self.resets.append(None if mask is None else mask.copy())
+
+
+def test_evaluate_policy_takes_episodes_round_by_round():
+    policy = _CountingPolicy()
+    result = evaluate_policy(_FixedEpisodesEnv(), policy, episodes=3)
+    # First-to-finish would give [1, 1, 1]: short episodes must not be over-represented.
+    assert result["returns"] == [1.0, 10.0, 1.0]
+    assert result["episodes"] == 3 and result["mean_return"] == pytest.approx(4.0)
+    assert result["stderr"] == pytest.approx(np.std([1, 10, 1], ddof=1) / math.sqrt(3))
+    assert policy.resets[0] is None and len(policy.resets) > 1
+
+
+def test_evaluate_cli_writes_json(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_quiet(tiny_config(run_dir, iterations=1), capsys)
+    out = tmp_path / "out.json"
+    evaluate.main([str(run_dir), "--episodes", "5", "--json", str(out)])
+    printed = capsys.readouterr().out
+    assert "trained" in printed and "heuristic" in printed and "random" in printed
+    result = json.loads(out.read_text())
+    for key in ("mean_return", "stderr", "episodes", "returns", "normalised_return"):
+        assert key in result
+    assert result["episodes"] == 5 and len(result["returns"]) == 5
+    assert result["mean_return"] == pytest.approx(np.mean(result["returns"]))
+    for name in ("policy", "heuristic", "random"):
+        assert result[name]["episodes"] == 5
+    assert result["iteration"] == 1
+    saved = json.loads((run_dir / "eval.json").read_text())
+    assert {"mean_return", "stderr", "episodes"} <= set(saved)
