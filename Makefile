@@ -1,6 +1,9 @@
 # Short entry points; the real build is setup.py + madrl_fast/_build.py (cffi).
 PYTHON ?= python3
 DEB_PACKAGES := g++ libbox2d-dev libeigen3-dev
+# The tests that drive the kernels (the learner tests run torch, which is not built for ASan).
+ENV_TESTS = tests/test_native_abi.py tests/test_pursuit_*.py tests/test_waterworld_*.py \
+	tests/test_pettingzoo_*.py tests/test_heuristics.py
 # libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
 SAN_PRELOAD = $(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)
 
@@ -27,7 +30,7 @@ sanitize: clean
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
 	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-	$(PYTHON) -m pytest tests -p no:cacheprovider; status=$$?; \
+	$(PYTHON) -m pytest $(ENV_TESTS) -p no:cacheprovider; status=$$?; \
 	$(MAKE) clean all && exit $$status
 
 # ThreadSanitizer on a small C++ driver (Python cannot host TSan): races in the worker pool.
