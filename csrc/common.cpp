@@ -12,14 +12,10 @@ void SetLastError(const std::string& message) { last_error = message; }
 
 }  // namespace madrl
 
-extern "C" {
-
-__attribute__((visibility("default"))) int32_t madrl_abi_version(void) {
+MADRL_EXPORT int32_t madrl_abi_version(void) {
   return MADRL_ABI_VERSION;
 }
 
-__attribute__((visibility("default"))) const char* madrl_last_error(void) {
+MADRL_EXPORT const char* madrl_last_error(void) {
   return madrl::last_error.c_str();
 }
-
-}  // extern "C"

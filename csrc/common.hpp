@@ -17,6 +17,9 @@
 
 #include "madrl.h"
 
+// Marks an ABI entry point: the build hides every other symbol (-fvisibility=hidden).
+#define MADRL_EXPORT extern "C" __attribute__((visibility("default")))
+
 namespace madrl {
 
 // ------------------------------------------------------------------------------- errors ---
@@ -34,6 +37,13 @@ class Error : public std::runtime_error {
 
 inline void Require(bool ok, const std::string& message) {
   if (!ok) throw Error(MADRL_ERR_ARG, message);
+}
+
+// Checks a handle and an env index of the calls that address one env of a batch.
+template <typename Handle>
+void RequireEnvIndex(const Handle* env, int32_t env_index) {
+  Require(env != nullptr, "env handle is NULL");
+  Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
 }
 
 // Per-thread message of the last failing call, so concurrent handles never race on it.

@@ -654,14 +654,7 @@ size_t RowFloats(const MadrlPursuit* env, int e) {
   return static_cast<size_t>(e) * env->cfg.n_pursuers * madrl::ObsDim(env->cfg);
 }
 
-void CheckEnvIndex(const MadrlPursuit* env, int32_t env_index) {
-  madrl::Require(env != nullptr, "env handle is NULL");
-  madrl::Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
-}
-
 }  // namespace
-
-#define MADRL_EXPORT extern "C" __attribute__((visibility("default")))
 
 MADRL_EXPORT int32_t madrl_pursuit_create(const MadrlPursuitConfig* config,
                                           const int8_t* user_map, MadrlPursuit** out) {
@@ -752,7 +745,7 @@ MADRL_EXPORT int32_t madrl_pursuit_step(MadrlPursuit* env, const int32_t* action
 MADRL_EXPORT int32_t madrl_pursuit_get_state(const MadrlPursuit* env, int32_t env_index,
                                              MadrlPursuitState* state) {
   return madrl::Guard("madrl_pursuit_get_state", [&] {
-    CheckEnvIndex(env, env_index);
+    madrl::RequireEnvIndex(env, env_index);
     madrl::Require(state != nullptr && state->obstacles && state->pursuer_xy &&
                        state->evader_xy && state->evader_alive,
                    "state and its arrays must not be NULL");
@@ -763,7 +756,7 @@ MADRL_EXPORT int32_t madrl_pursuit_get_state(const MadrlPursuit* env, int32_t en
 MADRL_EXPORT int32_t madrl_pursuit_set_state(MadrlPursuit* env, int32_t env_index,
                                              const MadrlPursuitState* state, float* obs) {
   return madrl::Guard("madrl_pursuit_set_state", [&] {
-    CheckEnvIndex(env, env_index);
+    madrl::RequireEnvIndex(env, env_index);
     madrl::Require(state != nullptr && state->obstacles && state->pursuer_xy &&
                        state->evader_xy && state->evader_alive && obs != nullptr,
                    "state, its arrays and obs must not be NULL");

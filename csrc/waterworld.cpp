@@ -606,8 +606,6 @@ size_t WaterworldRows(const MadrlWaterworld* env, int e) {
 
 }  // namespace
 
-#define MADRL_EXPORT extern "C" __attribute__((visibility("default")))
-
 MADRL_EXPORT int32_t madrl_waterworld_create(const MadrlWaterworldConfig* config,
                                              MadrlWaterworld** out) {
   return madrl::Guard("madrl_waterworld_create", [&] {
@@ -685,8 +683,7 @@ MADRL_EXPORT int32_t madrl_waterworld_step(MadrlWaterworld* env, const float* ac
 MADRL_EXPORT int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int32_t env_index,
                                                 MadrlWaterworldState* state) {
   return madrl::Guard("madrl_waterworld_get_state", [&] {
-    madrl::Require(env != nullptr, "env handle is NULL");
-    madrl::Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
+    madrl::RequireEnvIndex(env, env_index);
     madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
                        state->food_pos && state->food_vel && state->poison_pos &&
                        state->poison_vel,
@@ -698,8 +695,7 @@ MADRL_EXPORT int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int3
 MADRL_EXPORT int32_t madrl_waterworld_set_state(MadrlWaterworld* env, int32_t env_index,
                                                 const MadrlWaterworldState* state, float* obs) {
   return madrl::Guard("madrl_waterworld_set_state", [&] {
-    madrl::Require(env != nullptr, "env handle is NULL");
-    madrl::Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
+    madrl::RequireEnvIndex(env, env_index);
     madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
                        state->food_pos && state->food_vel && state->poison_pos &&
                        state->poison_vel && obs,
