@@ -40,6 +40,13 @@ def check_int(name: str, value: Any, low: int, high: int = 2**31 - 1) -> None:
         raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
 
 
+def check_runtime(num_envs: Any, num_threads: Any, seed: Any) -> None:
+    """Validates the constructor arguments every vectorised env takes."""
+    check_int("num_envs", num_envs, 1, 2**20)
+    check_int("num_threads", num_threads, 1, 256)
+    check_int("seed", seed, 0, 2**64 - 1)
+
+
 def check_float(name: str, value: Any, low: float = -np.inf, high: float = np.inf) -> None:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise TypeError(f"{name} must be a number, got {value!r}")

@@ -64,6 +64,7 @@ from madrl_fast.envs.base import (
     check_bools,
     check_float,
     check_int,
+    check_runtime,
     config_struct,
 )
 
@@ -309,9 +310,7 @@ class PursuitEnv(VecEnv):
     ) -> None:
         super().__init__()
         self._closed = True  # until the handle exists
-        check_int("num_envs", num_envs, 1, 2**20)
-        check_int("num_threads", num_threads, 1, 256)
-        check_int("seed", seed, 0, 2**64 - 1)
+        check_runtime(num_envs, num_threads, seed)
         self.config, user_map = resolve_config(preset, obstacle_map, **options)
         self.preset = preset
         cfg = self.config

@@ -55,6 +55,7 @@ from madrl_fast.envs.base import (
     check_bools,
     check_float,
     check_int,
+    check_runtime,
     config_struct,
 )
 
@@ -214,9 +215,7 @@ class WaterworldEnv(VecEnv):
     ) -> None:
         super().__init__()
         self._closed = True  # until the handle exists
-        check_int("num_envs", num_envs, 1, 2**20)
-        check_int("num_threads", num_threads, 1, 256)
-        check_int("seed", seed, 0, 2**64 - 1)
+        check_runtime(num_envs, num_threads, seed)
         self.config = cfg = resolve_config(preset, **options)
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
