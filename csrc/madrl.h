@@ -42,7 +42,7 @@ extern "C" {
 #endif
 
 // BEGIN_CDEF
-#define MADRL_ABI_VERSION 1
+#define MADRL_ABI_VERSION 2
 
 #define MADRL_OK 0
 #define MADRL_ERR_ARG 1
@@ -251,6 +251,110 @@ int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int32_t env_index
 int32_t madrl_waterworld_set_state(MadrlWaterworld* env, int32_t env_index,
                                    const MadrlWaterworldState* state, float* obs);
 void madrl_waterworld_destroy(MadrlWaterworld* env);
+
+/* ----------------------------------------------------------- Multi-Walker ------------------- */
+
+/* Copied at create(); see madrl_fast/envs/multiwalker.py for the meaning of every field. */
+typedef struct MadrlMultiwalkerConfig {
+  int32_t num_envs;
+  int32_t num_threads;
+  uint64_t seed;
+  int32_t n_walkers;
+  int32_t terrain_length; /* terrain points; 0 = REF's int(200 * n_walkers / 8) */
+  int32_t max_cycles;
+  float position_noise;
+  float angle_noise;
+  float forward_reward;
+  float fall_reward;
+  float drop_reward;
+  float local_ratio;
+  uint8_t terminate_on_fall;
+  uint8_t remove_on_fall;
+  uint8_t include_id;
+  uint8_t one_hot;
+  uint8_t per_walker_collision_groups;
+  uint8_t failure_penalty_on_fall;
+  uint8_t repeat_fall_penalty;
+  uint8_t reset_advances_one_step;
+  uint8_t identical_push;
+  uint8_t ref_last_walker_checks;
+  uint8_t ref_lidar_first_hit;
+  uint8_t max_cycles_terminates;
+  uint8_t profile;
+} MadrlMultiwalkerConfig;
+
+typedef struct MadrlMultiwalkerDims {
+  int32_t num_envs;
+  int32_t n_agents; /* walkers */
+  int32_t obs_dim;
+  int32_t act_dim;  /* 4: hip0, knee0, hip1, knee1 */
+  int32_t n_lidar;  /* 10 */
+  int32_t terrain_length; /* resolved number of terrain points */
+} MadrlMultiwalkerDims;
+
+/* Output buffers of one step (row layout as above; actions are float32[N, 4]). */
+typedef struct MadrlMultiwalkerStepOut {
+  float* obs;                   /* [N, obs_dim] */
+  float* final_obs;             /* [N, obs_dim] */
+  float* rewards;               /* [N] local_ratio * local + (1 - local_ratio) * mean(local) */
+  uint8_t* terminated;          /* [num_envs] fall, drop or package at the end of the course */
+  uint8_t* truncated;           /* [num_envs] max_cycles reached */
+  int32_t* falls;               /* [num_envs] walkers that fell this step */
+  float* episode_return;        /* [N] */
+  float* episode_local_return;  /* [N] */
+  float* episode_global_return; /* [num_envs] sum of the mean local reward */
+  int32_t* episode_length;      /* [num_envs] */
+  int32_t* episode_falls;       /* [num_envs] walkers that fell in the episode */
+  int32_t* episode_dropped;     /* [num_envs] 1 if the package was dropped (or left at x < 0) */
+  int32_t* episode_finished;    /* [num_envs] 1 if the package reached the end of the course */
+} MadrlMultiwalkerStepOut;
+
+/* State of one env (read-only; Box2D's contact caches cannot be restored faithfully), in
+ * caller-owned float64 arrays: terrain[terrain_length * 2] (x, y) points, hulls[n_agents * 3]
+ * (x, y, angle), legs[n_agents * 12] (upper0, lower0, upper1, lower1, each x, y, angle),
+ * package[3] (x, y, angle), lidar[n_agents * 10] fractions of the last observation,
+ * fallen[n_agents], removed[n_agents], contact[n_agents * 2] (lower-leg ground contact). */
+typedef struct MadrlMultiwalkerState {
+  double* terrain;
+  double* hulls;
+  double* legs;
+  double* package;
+  double* lidar;
+  uint8_t* fallen;
+  uint8_t* removed;
+  uint8_t* contact;
+  int32_t step;
+  uint8_t game_over;
+} MadrlMultiwalkerState;
+
+/* Cumulative timers of a handle created with profile = 1 (seconds).  call_s: wall time inside
+ * madrl_multiwalker_step; the others are summed over envs: env_s each env's whole share of the
+ * step (autoresets included), physics_s b2World::Step, lidar_s the lidar ray casts, build_s the
+ * world rebuilds of autoresets. */
+typedef struct MadrlMultiwalkerProfile {
+  double call_s;
+  double env_s;
+  double physics_s;
+  double lidar_s;
+  double build_s;
+  int64_t env_steps;
+} MadrlMultiwalkerProfile;
+
+typedef struct MadrlMultiwalker MadrlMultiwalker;
+
+int32_t madrl_multiwalker_create(const MadrlMultiwalkerConfig* config, MadrlMultiwalker** out);
+int32_t madrl_multiwalker_dims(const MadrlMultiwalker* env, MadrlMultiwalkerDims* out);
+int32_t madrl_multiwalker_reset(MadrlMultiwalker* env, int32_t reseed, uint64_t seed,
+                                float* obs);
+/* actions: float32[N, 4], finite; each value is clipped to [-1, 1]. */
+int32_t madrl_multiwalker_step(MadrlMultiwalker* env, const float* actions,
+                               const MadrlMultiwalkerStepOut* out);
+int32_t madrl_multiwalker_get_state(const MadrlMultiwalker* env, int32_t env_index,
+                                    MadrlMultiwalkerState* state);
+/* Reads the timers (ERR_STATE without profile = 1); clear != 0 zeroes them afterwards. */
+int32_t madrl_multiwalker_profile(MadrlMultiwalker* env, int32_t clear,
+                                  MadrlMultiwalkerProfile* out);
+void madrl_multiwalker_destroy(MadrlMultiwalker* env);
 // END_CDEF
 
 #ifdef __cplusplus

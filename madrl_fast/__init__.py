@@ -15,6 +15,7 @@ __version__ = "0.1.0"
 REGISTRY: dict[str, str] = {
     "pursuit": "madrl_fast.envs.pursuit:PursuitEnv",
     "waterworld": "madrl_fast.envs.waterworld:WaterworldEnv",
+    "multiwalker": "madrl_fast.envs.multiwalker:MultiwalkerEnv",
 }
 
 

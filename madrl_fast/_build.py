@@ -12,7 +12,7 @@ from cffi import FFI
 
 ROOT = Path(__file__).resolve().parent.parent
 CSRC = ROOT / "csrc"
-SOURCES = ["common.cpp", "pursuit.cpp", "waterworld.cpp"]
+SOURCES = ["common.cpp", "pursuit.cpp", "waterworld.cpp", "walker_world.cpp", "walker_box2d.cpp"]
 
 
 def read_cdef(header: Path) -> str:
@@ -44,7 +44,7 @@ ffibuilder.set_source(
     depends=[str(p) for p in sorted(CSRC.glob("*.*pp")) + [CSRC / "madrl.h"]],
     extra_compile_args=compile_flags,
     extra_link_args=["-pthread"] + link_flags,
-    libraries=["stdc++"],
+    libraries=["stdc++", "box2d"],  # box2d: Debian's libbox2d-dev (Box2D 2.4)
 )
 
 if __name__ == "__main__":

@@ -101,3 +101,77 @@ def pursuit_frame(
         for x, y in group:
             fill_disc(frame, (x + 0.5) * cell_px, (ys - 1 - y + 0.5) * cell_px, cell_px / 3, color)
     return frame
+
+
+def fill_convex(frame: np.ndarray, points: np.ndarray, color) -> None:
+    """Fills a convex polygon given as (k, 2) pixel positions (column, row), any winding."""
+    h, w, _ = frame.shape
+    c0, c1 = max(int(points[:, 0].min()), 0), min(int(points[:, 0].max()) + 1, w)
+    r0, r1 = max(int(points[:, 1].min()), 0), min(int(points[:, 1].max()) + 1, h)
+    if c0 >= c1 or r0 >= r1:
+        return
+    rows, cols = np.mgrid[r0:r1, c0:c1]
+    px, py = cols + 0.5, rows + 0.5
+    edges = np.roll(points, -1, axis=0) - points
+    # Inside = on the same side of every edge (the sign of the cross product never flips).
+    cross = [ex * (py - y) - ey * (px - x) for (x, y), (ex, ey) in zip(points, edges, strict=True)]
+    cross = np.stack(cross)
+    inside = (cross >= 0).all(0) | (cross <= 0).all(0)
+    frame[r0:r1, c0:c1][inside] = color
+
+
+# Multi-Walker body outlines in metres (spec 3.2), in each body's own frame.
+_HULL = np.array([(-30, 9), (6, 9), (34, 1), (34, -8), (-30, -8)]) / 30.0
+_LEG_H, _LEG_W = 34 / 30, 8 / 30
+_TERRAIN_STEP = 14 / 30
+_LIDAR_RANGE = 160 / 30
+SKY = (215, 230, 255)
+GRASS = (90, 170, 80)
+HULL = (130, 60, 220)
+LEG = (170, 120, 240)
+PACKAGE = (150, 110, 60)
+
+
+def _box(half_w: float, half_h: float) -> np.ndarray:
+    return np.array([(-half_w, -half_h), (half_w, -half_h), (half_w, half_h), (-half_w, half_h)])
+
+
+def multiwalker_frame(state, ray: int = 0, width: int = 600, height: int = 400) -> np.ndarray:
+    """Sky, terrain filled down to y = 0, package, walkers (removed ones are skipped) and lidar
+    ray ``ray`` of every walker in red, with the camera following the walkers (spec 3.11)."""
+    n = len(state.hulls)
+    live = ~np.asarray(state.removed, bool)
+    xs = state.hulls[live, 0] if live.any() else state.package[:1]
+    view_w = 20.0 * (n / 1.75) * 0.75  # metres across the frame
+    scale = width / view_w  # pixels per metre
+    left = xs.mean() - 20.0 / 5 - (n - 1) * 10 * _TERRAIN_STEP
+    frame = np.empty((height, width, 3), np.uint8)
+    frame[:] = SKY
+
+    def px(points: np.ndarray) -> np.ndarray:
+        points = np.atleast_2d(points)
+        return np.stack([(points[:, 0] - left) * scale, height - points[:, 1] * scale], axis=1)
+
+    def pose(shape: np.ndarray, x: float, y: float, angle: float) -> np.ndarray:
+        c, s = np.cos(angle), np.sin(angle)
+        return px(shape @ np.array([[c, s], [-s, c]]) + (x, y))
+
+    cols = left + (np.arange(width) + 0.5) / scale
+    ground = np.interp(cols, state.terrain[:, 0], state.terrain[:, 1])
+    rows = height - ground * scale
+    frame[np.arange(height)[:, None] >= rows[None, :]] = GRASS
+    flag = px(np.array([[3 * _TERRAIN_STEP, state.terrain[3, 1]]]))[0]
+    draw_segment(frame, flag[0], flag[1], flag[0], flag[1] - 50, BLACK)
+    package = _box(120 / 30 * n / 1.75, 5 / 30)
+    fill_convex(frame, pose(package, *state.package), PACKAGE)
+    angles = 1.5 * ray / 10
+    for i in np.flatnonzero(live):
+        for part, half_w in zip(range(4), (_LEG_W / 2, 0.4 * _LEG_W) * 2, strict=True):
+            fill_convex(frame, pose(_box(half_w, _LEG_H / 2), *state.legs[i, part]), LEG)
+        fill_convex(frame, pose(_HULL, *state.hulls[i]), HULL)
+        x, y = state.hulls[i, :2]
+        reach = state.lidar[i, ray] * _LIDAR_RANGE
+        end = px(np.array([[x + np.sin(angles) * reach, y - np.cos(angles) * reach]]))[0]
+        start = px(np.array([[x, y]]))[0]
+        draw_segment(frame, start[0], start[1], end[0], end[1], RED)
+    return frame

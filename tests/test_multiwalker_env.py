@@ -1,0 +1,455 @@
+"""Env contract (DESIGN section 4) and physical checks of the vectorised Multi-Walker env."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+import madrl_fast as mf
+from madrl_fast._native import ffi, lib
+from madrl_fast.envs.base import ClosedEnvError
+from madrl_fast.envs.multiwalker import MultiwalkerConfig, to_struct
+
+PRESETS = ("paper", "pettingzoo")
+HIP0, KNEE0, CONTACT0, HIP1, KNEE1, CONTACT1 = 4, 6, 8, 9, 11, 13
+LIDAR0, LEFT, RIGHT, PACKAGE = 14, 24, 26, 28
+HULL_TOP, PACKAGE_HALF_H = 9 / 30, 5 / 30
+TERRAIN_HEIGHT, LEG_H, LEG_DOWN, LIDAR_RANGE = 400 / 30 / 4, 34 / 30, -8 / 30, 160 / 30
+
+
+def zeros(env) -> np.ndarray:
+    return np.zeros((env.num_envs, env.num_agents, 4), np.float32)
+
+
+def rollout(env, steps: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    trace = [obs.copy()]
+    for _ in range(steps):
+        obs, rew, term, trunc, _ = env.step(rng.uniform(-1, 1, zeros(env).shape))
+        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
+    return trace
+
+
+def traces_equal(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+def run_until_done(env, policy, limit: int = 1000):
+    """Steps env 0 until its episode ends; returns the last step's outputs and the state
+    before it."""
+    obs, _ = env.reset(seed=0)
+    for _ in range(limit):
+        before = env.get_state(0)
+        obs, rew, term, trunc, info = env.step(policy(obs))
+        if term[0] or trunc[0]:
+            return rew.copy(), term[0], trunc[0], info, before
+    raise AssertionError("the episode did not end")
+
+
+# ------------------------------------------------------------------------ the contract ---
+
+
+def test_python_config_mirrors_c_struct_field_for_field() -> None:
+    c_fields = [name for name, _ in ffi.typeof("MadrlMultiwalkerConfig").fields]
+    py_fields = [f.name for f in dataclasses.fields(MultiwalkerConfig)]
+    assert c_fields[:3] == ["num_envs", "num_threads", "seed"]
+    assert c_fields[3:] == py_fields
+
+
+@pytest.mark.parametrize(
+    "preset, options, n, obs_dim",
+    [
+        ("paper", {}, 2, 32),
+        ("pettingzoo", {}, 3, 31),
+        ("paper", dict(one_hot=True, n_walkers=5), 5, 71),
+        ("paper", dict(include_id=False), 2, 31),
+        ("pettingzoo", dict(n_walkers=10), 10, 31),
+        ("paper", dict(n_walkers=12), 12, 32),
+    ],
+)
+def test_shapes_dtypes_and_spaces(preset: str, options: dict, n: int, obs_dim: int) -> None:
+    with mf.make("multiwalker", num_envs=3, preset=preset, **options) as env:
+        assert env.num_agents == n and env.config.obs_dim == obs_dim
+        assert env.single_observation_space.shape == (obs_dim,)
+        assert env.single_action_space.shape == (4,)
+        assert (env.single_action_space.low == -1).all()
+        obs, info = env.reset(seed=0)
+        assert obs.shape == (3, n, obs_dim) and obs.dtype == np.float32 and info == {}
+        obs, rew, term, trunc, info = env.step(zeros(env))
+        assert rew.shape == (3, n) and rew.dtype == np.float32
+        assert term.shape == trunc.shape == (3,) and term.dtype == bool
+        assert info["final_obs"].shape == obs.shape and info["falls"].shape == (3,)
+        assert env.single_observation_space.contains(obs[0, 0])
+        if env.config.include_id and not env.config.one_hot:
+            np.testing.assert_array_equal(
+                obs[:, :, 31], np.tile(np.float32(np.arange(n) / n), (3, 1))
+            )
+        if env.config.one_hot:
+            np.testing.assert_array_equal(obs[0, :, 31:], np.eye(40, dtype=np.float32)[:n])
+
+
+def test_terrain_length_defaults() -> None:
+    with (
+        mf.make("multiwalker", n_walkers=3) as paper,
+        mf.make("multiwalker", preset="pettingzoo") as pz,
+    ):
+        assert paper.get_state(0).terrain.shape == (75, 2)  # int(200 * 3 / 8)
+        assert pz.get_state(0).terrain.shape == (200, 2)
+        terrain = pz.get_state(0).terrain
+        np.testing.assert_allclose(np.diff(terrain[:, 0]), 14 / 30, rtol=1e-12)
+        np.testing.assert_array_equal(terrain[:21, 1], TERRAIN_HEIGHT)  # the flat start pad
+        assert np.ptp(terrain[:, 1]) > 0.1
+
+
+def test_buffers_are_reused_views() -> None:
+    with mf.make("multiwalker", num_envs=2) as env:
+        obs, _ = env.reset(seed=0)
+        obs2, rew, term, trunc, info = env.step(zeros(env))
+        assert obs2 is obs  # same buffer, written in place
+        _, rew2, *_ = env.step(zeros(env))
+        assert rew2 is rew
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_determinism_seed_threads_and_batch_independence(preset: str) -> None:
+    def make(**kw):
+        return mf.make("multiwalker", preset=preset, **kw)
+
+    with make(num_envs=3) as a, make(num_envs=3) as b, make(num_envs=3, num_threads=2) as c:
+        ta, tb, tc = rollout(a, 120, seed=5), rollout(b, 120, seed=5), rollout(c, 120, seed=5)
+        assert traces_equal(ta, tb) and traces_equal(ta, tc)
+        assert not traces_equal(ta, rollout(b, 120, seed=6))
+        assert not np.array_equal(ta[0][0], ta[0][1])  # envs of one handle differ
+        # A re-seeded reset replays the episode whatever came before (the world is rebuilt).
+        assert traces_equal(ta, rollout(a, 120, seed=5))
+    with make(num_envs=2) as two, make(num_envs=4, num_threads=3) as four:
+        two.reset(seed=9)
+        four.reset(seed=9)
+        rng = np.random.default_rng(0)
+        n = two.num_agents
+        for _ in range(150):
+            acts = rng.uniform(-1, 1, (4, n, 4)).astype(np.float32)
+            o2, r2, *_ = two.step(acts[:2])
+            o4, r4, *_ = four.step(acts)
+            assert np.array_equal(o2[1], o4[1]) and np.array_equal(r2[1], r4[1])
+
+
+def test_reset_without_seed_continues_the_stream() -> None:
+    with mf.make("multiwalker", seed=4) as a, mf.make("multiwalker", seed=4) as b:
+        first = a.reset()[0].copy()
+        np.testing.assert_array_equal(b.reset()[0], first)
+        assert not np.array_equal(a.reset()[0], first)  # another terrain and push
+
+
+# --------------------------------------------------------------- autoreset and statistics ---
+
+
+def test_same_step_autoreset_final_obs_and_truncation() -> None:
+    kw = dict(num_envs=2, preset="paper")
+    with (
+        mf.make("multiwalker", max_cycles=5, **kw) as env,
+        mf.make("multiwalker", max_cycles=50, **kw) as longer,
+    ):
+        env.reset(seed=2)
+        longer.reset(seed=2)
+        for t in range(5):
+            obs, rew, term, trunc, info = env.step(zeros(env))
+            obs_l, rew_l, *_ = longer.step(zeros(env))
+            np.testing.assert_array_equal(rew, rew_l)
+            assert not term.any() and trunc.all() == (t == 4)
+        np.testing.assert_array_equal(info["final_obs"], obs_l)
+        assert not np.array_equal(obs, obs_l)
+        assert (info["episode"]["length"] == 5).all()
+        assert all(env.get_state(e).step == 0 for e in range(2))
+    with mf.make("multiwalker", max_cycles=5, max_cycles_terminates=True) as quirk:
+        quirk.reset(seed=0)
+        for _ in range(5):
+            _, _, term, trunc, _ = quirk.step(zeros(quirk))
+        assert term[0] and not trunc[0]
+
+
+@pytest.mark.parametrize("local_ratio", [1.0, 0.0, 0.3])
+def test_episode_statistics_and_reward_mixing(local_ratio: float) -> None:
+    with mf.make("multiwalker", num_envs=4, n_walkers=3, local_ratio=local_ratio) as env:
+        env.reset(seed=1)
+        rng = np.random.default_rng(2)
+        mixed = np.zeros((4, 3))
+        ended = np.zeros(4, bool)
+        for _ in range(500):
+            _, rew, term, trunc, info = env.step(rng.uniform(-1, 1, (4, 3, 4)))
+            mixed[~ended] += rew[~ended]
+            if local_ratio == 0:
+                assert (rew == rew[:, :1]).all()
+            done = info["_episode"] & ~ended
+            ep = info["episode"]
+            for e in np.flatnonzero(done):
+                np.testing.assert_allclose(ep["return"][e], mixed[e], rtol=1e-4, atol=1e-3)
+                local = ep["local_return"][e].astype(np.float64)
+                np.testing.assert_allclose(ep["global_return"][e], local.mean(), rtol=1e-4)
+                np.testing.assert_allclose(
+                    ep["return"][e],
+                    local_ratio * local + (1 - local_ratio) * local.mean(),
+                    rtol=1e-4,
+                    atol=1e-3,
+                )
+                assert ep["falls"][e] >= 1 or ep["dropped"][e] or ep["finished"][e] or trunc[e]
+            ended |= done
+            if ended.all():
+                break
+        assert ended.all()
+
+
+# -------------------------------------------------------------------------- physics ---
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_package_settles_on_the_hulls(preset: str) -> None:
+    with mf.make("multiwalker", preset=preset) as env:
+        env.reset(seed=3)
+        start = env.get_state(0)
+        assert start.package[1] - start.hulls[:, 1].max() > HULL_TOP + PACKAGE_HALF_H + 0.3
+        heights = []
+        for _ in range(40):
+            env.step(zeros(env))
+            heights.append(env.get_state(0).package[1])
+        s = env.get_state(0)
+        assert not s.game_over and not s.fallen.any()
+        gap = s.package[1] - s.hulls[:, 1].max()
+        assert HULL_TOP + PACKAGE_HALF_H - 0.05 < gap < HULL_TOP + PACKAGE_HALF_H + 0.1, gap
+        assert abs(heights[-1] - heights[-2]) < 5e-3  # at rest, not falling
+        assert abs(s.package[2]) < 0.05
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+@pytest.mark.parametrize("policy", ["zero", "random"])
+def test_joints_stay_within_limits(preset: str, policy: str) -> None:
+    # Box2D's limits are soft: a few hundredths without torque, up to ~0.25 rad at full torque.
+    tol = 0.1 if policy == "zero" else 0.3
+    with mf.make("multiwalker", num_envs=4, preset=preset) as env:
+        env.reset(seed=0)
+        rng = np.random.default_rng(0)
+        for _ in range(200):
+            acts = zeros(env) if policy == "zero" else rng.uniform(-1, 1, zeros(env).shape)
+            obs, _, _, _, info = env.step(acts)
+            live = np.abs(obs[..., :24]).sum(-1) > 0  # removed walkers observe zeros
+            # MNT's first obs comes without a physics step: its knees start at angle 0,
+            # outside the limit, until Box2D enforces it.
+            live &= ~info["_episode"][:, None]
+            for hip, knee in ((HIP0, KNEE0), (HIP1, KNEE1)):
+                assert (obs[..., hip][live] > -0.8 - tol).all()
+                assert (obs[..., hip][live] < 1.1 + tol).all()
+                knee_angle = obs[..., knee][live] - 1.0
+                assert (knee_angle > -1.6 - tol).all() and (knee_angle < -0.1 + tol).all()
+
+
+def test_lidar_sees_ground_or_own_leg_by_collision_filter() -> None:
+    # At reset on the flat start: REF filtering reports only the terrain (ray 0 straight
+    # down from the hull at 2 leg heights above it); MNT's default categories let the ray
+    # hit the walker's own lower leg hanging below the hull.
+    with mf.make("multiwalker", reset_advances_one_step=False) as ref:
+        obs, _ = ref.reset(seed=0)
+        np.testing.assert_allclose(obs[0, :, LIDAR0], 2 * LEG_H / LIDAR_RANGE, atol=1e-5)
+        assert (obs[0, :, LIDAR0 + 9] == 1.0).all()  # nothing within range at 1.35 rad
+    with mf.make("multiwalker", preset="pettingzoo") as mnt:
+        obs, _ = mnt.reset(seed=0)
+        leg_top = -LEG_DOWN + LEG_H  # hull centre to the lower leg's top edge
+        assert (obs[0, :, LIDAR0] < leg_top / LIDAR_RANGE + 0.01).all()
+        assert (obs[0, :, LIDAR0] > 0.1).all()
+
+
+@pytest.mark.parametrize("preset", PRESETS)
+def test_hull_touching_ground_ends_with_the_penalties(preset: str) -> None:
+    # With zero torque the legs fold and a hull hits the ground after ~100 steps.
+    with mf.make("multiwalker", preset=preset, local_ratio=1.0) as env:
+        fall, drop = env.config.fall_reward, env.config.drop_reward
+        rew, term, trunc, info, before = run_until_done(
+            env, lambda obs: np.zeros_like(obs[..., :4])
+        )
+        assert term and not trunc and info["falls"][0] >= 1 and info["episode"]["falls"][0] >= 1
+        assert not info["episode"]["dropped"][0] and not before.fallen.any()
+        fell = rew[0] < fall / 2 + (drop if preset == "pettingzoo" else 0.0)
+        assert fell.sum() == info["falls"][0]
+        shaping = 3.0  # angle and progress terms of one step stay far below the penalties
+        if preset == "paper":  # faller -100; others nothing
+            np.testing.assert_allclose(rew[0][fell], fall, atol=shaping)
+            np.testing.assert_allclose(rew[0][~fell], 0.0, atol=shaping)
+        else:  # faller -10 - 100; everyone the -100 failure penalty
+            np.testing.assert_allclose(rew[0][fell], fall + drop, atol=shaping)
+            np.testing.assert_allclose(rew[0][~fell], drop, atol=shaping)
+    with mf.make("multiwalker", preset=preset) as shared:  # pettingzoo: shared mean
+        rew, *_ = run_until_done(shared, lambda obs: np.zeros_like(obs[..., :4]))
+        if preset == "pettingzoo":
+            assert (rew[0] == rew[0, 0]).all() and rew[0, 0] < drop
+
+
+def test_fall_without_termination_removal_and_repeated_penalty() -> None:
+    kw = dict(preset="pettingzoo", terminate_on_fall=False, local_ratio=1.0, max_cycles=300)
+    with mf.make("multiwalker", **kw) as once, mf.make("multiwalker", **kw) as kept:
+        for env in (once, kept):
+            env.reset(seed=0)
+        paid = np.zeros(3)
+        seen_removed = False
+        removed = np.zeros(3, bool)  # before this step: the fall step still observes the faller
+        for _ in range(300):
+            obs, rew, term, trunc, info = kept.step(zeros(kept))
+            s = kept.get_state(0)
+            if term[0] or trunc[0]:
+                break
+            paid += rew[0] < -50
+            if removed.any():
+                seen_removed = True
+                gone = np.flatnonzero(removed)
+                assert (obs[0, gone, :31] == 0).all()  # removed walkers observe zeros
+                for i in gone:  # and their neighbours see zeros where they were
+                    if i > 0:
+                        assert (obs[0, i - 1, RIGHT : RIGHT + 2] == 0).all()
+                    if i < 2:
+                        assert (obs[0, i + 1, LEFT : LEFT + 2] == 0).all()
+                assert s.fallen[gone].all()
+            removed = s.removed.copy()
+        assert seen_removed
+        assert paid.max() >= 2  # repeat_fall_penalty (MNT): paid again every step
+    with mf.make("multiwalker", **kw, repeat_fall_penalty=False) as single:
+        single.reset(seed=0)
+        paid = np.zeros(3)
+        for _ in range(300):
+            _, rew, term, trunc, _ = single.step(zeros(single))
+            if term[0] or trunc[0]:
+                break
+            paid += rew[0] < -50
+        assert paid.max() == 1
+
+
+def test_identical_push_and_reset_step() -> None:
+    with mf.make("multiwalker", preset="pettingzoo") as mnt, mf.make("multiwalker") as ref:
+        obs, _ = mnt.reset(seed=0)
+        assert (obs[0, :, :4] == 0).all()  # no physics step at reset
+        first = mnt.step(zeros(mnt))[0][0, :, 2].copy()
+        np.testing.assert_allclose(first, first[0], rtol=0, atol=1e-6)  # the same push
+        mnt.reset()
+        np.testing.assert_allclose(mnt.step(zeros(mnt))[0][0, :, 2], first, atol=1e-6)
+        obs, _ = ref.reset(seed=0)
+        assert (obs[0, :, 2] != 0).all()  # REF: the obs after one zero-action step
+        assert abs(obs[0, 0, 2] - obs[0, 1, 2]) > 1e-5  # independent pushes
+        assert ref.get_state(0).step == 0
+
+
+def test_profile_timers() -> None:
+    with mf.make("multiwalker", num_envs=2, profile=True) as env:
+        env.reset(seed=0)
+        env.profile(clear=True)
+        for _ in range(30):
+            env.step(zeros(env))
+        p = env.profile()
+        assert p.env_steps == 60
+        assert 0 < p.physics_s and 0 < p.lidar_s
+        assert p.physics_s + p.lidar_s + p.build_s <= p.env_s <= p.call_s * 1.01
+        assert 0 <= p.overhead < 1
+        assert env.profile(clear=True).env_steps == 60
+        assert env.profile().env_steps == 0
+    with mf.make("multiwalker") as plain:
+        with pytest.raises(RuntimeError, match="profile=True"):
+            plain.profile()
+
+
+def test_render_frame() -> None:
+    with mf.make("multiwalker", num_envs=2, preset="pettingzoo") as env:
+        env.reset(seed=0)
+        for _ in range(5):
+            env.step(zeros(env))
+        frame = env.render(1)
+        assert frame.shape == (400, 600, 3) and frame.dtype == np.uint8
+        for colour in ((130, 60, 220), (90, 170, 80), (150, 110, 60), (230, 40, 40)):
+            assert (frame == colour).all(-1).sum() > 5, colour  # hull, grass, package, ray
+        assert not np.array_equal(frame, env.render(0))
+
+
+# -------------------------------------------------------------------------- bad input ---
+
+
+@pytest.mark.parametrize(
+    "options, error, match",
+    [
+        (dict(n_walkers=1), ValueError, "n_walkers"),
+        (dict(n_walkers=65), ValueError, "n_walkers"),
+        (dict(n_walkers=2.0), TypeError, "n_walkers"),
+        (dict(terrain_length=30), ValueError, "terrain_length"),
+        (dict(terrain_length=-1), ValueError, "terrain_length"),
+        (dict(max_cycles=0), ValueError, "max_cycles"),
+        (dict(position_noise=-1.0), ValueError, "position_noise"),
+        (dict(angle_noise=float("nan")), ValueError, "angle_noise"),
+        (dict(fall_reward=float("inf")), ValueError, "fall_reward"),
+        (dict(local_ratio=1.5), ValueError, "local_ratio"),
+        (dict(remove_on_fall=1), TypeError, "remove_on_fall must be a bool"),
+        (dict(one_hot=True, include_id=False), ValueError, "one_hot"),
+        (dict(one_hot=True, n_walkers=41), ValueError, "one_hot"),
+        (dict(colour="red"), TypeError, "unknown multiwalker option"),
+        (dict(preset="maintained"), ValueError, "preset"),
+        (dict(num_envs=0), ValueError, "num_envs"),
+        (dict(num_threads=0), ValueError, "num_threads"),
+        (dict(seed=-1), ValueError, "seed"),
+    ],
+)
+def test_invalid_config(options: dict, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        mf.make("multiwalker", **options)
+
+
+def test_kernel_refuses_bad_config_and_null_pointers() -> None:
+    cfg = to_struct(MultiwalkerConfig(), num_envs=1, num_threads=1, seed=0)
+    cfg.n_walkers = 1  # bypasses Python validation: the kernel must still refuse it
+    out = ffi.new("MadrlMultiwalker **")
+    assert lib.madrl_multiwalker_create(cfg, out) == lib.MADRL_ERR_ARG
+    assert out[0] == ffi.NULL
+    assert "n_walkers" in ffi.string(lib.madrl_last_error()).decode()
+    cfg.n_walkers, cfg.terrain_length = 3, 40
+    assert lib.madrl_multiwalker_create(cfg, out) == lib.MADRL_ERR_ARG
+    assert "terrain_length" in ffi.string(lib.madrl_last_error()).decode()
+    dims = ffi.new("MadrlMultiwalkerDims *")
+    assert lib.madrl_multiwalker_dims(ffi.NULL, dims) == lib.MADRL_ERR_ARG
+    assert lib.madrl_multiwalker_reset(ffi.NULL, 0, 0, ffi.new("float[4]")) == lib.MADRL_ERR_ARG
+    lib.madrl_multiwalker_destroy(ffi.NULL)  # documented as safe
+    with mf.make("multiwalker") as env:
+        step_out = ffi.new("MadrlMultiwalkerStepOut *")  # all NULL
+        acts = ffi.new("float[8]")
+        assert lib.madrl_multiwalker_step(env._handle, acts, step_out) == lib.MADRL_ERR_ARG
+        assert "output buffer" in ffi.string(lib.madrl_last_error()).decode()
+        state = ffi.new("MadrlMultiwalkerState *")
+        assert lib.madrl_multiwalker_get_state(env._handle, 0, state) == lib.MADRL_ERR_ARG
+        assert lib.madrl_multiwalker_get_state(env._handle, 1, state) == lib.MADRL_ERR_ARG
+        assert "env_index" in ffi.string(lib.madrl_last_error()).decode()
+        prof = ffi.new("MadrlMultiwalkerProfile *")
+        assert lib.madrl_multiwalker_profile(env._handle, 0, prof) == lib.MADRL_ERR_STATE
+        dims_ok = ffi.new("MadrlMultiwalkerDims *")
+        assert lib.madrl_multiwalker_dims(env._handle, dims_ok) == lib.MADRL_OK
+        assert (dims_ok.n_agents, dims_ok.obs_dim, dims_ok.act_dim) == (2, 32, 4)
+        assert (dims_ok.n_lidar, dims_ok.terrain_length) == (10, 50)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
+def test_invalid_actions_and_use_after_close() -> None:
+    env = mf.make("multiwalker", num_envs=2)
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((2, 2), np.float32))
+    with pytest.raises(ValueError, match="shape"):
+        env.step(np.zeros((2, 2, 2), np.float32))
+    with pytest.raises(TypeError, match="real"):
+        env.step(np.zeros((2, 2, 4), np.complex64))
+    for bad in (np.nan, np.inf, 1e300):
+        acts = np.zeros((2, 2, 4))
+        acts[1, 1, 3] = bad
+        with pytest.raises(ValueError, match="finite"):
+            env.step(acts)
+    for call in (env.render, env.get_state):
+        with pytest.raises(IndexError, match="index"):
+            call(2)
+    env.step(np.full((2, 2, 4), 7.0))  # out of the box acts like the bound; still usable
+    env.close()
+    env.close()
+    for call in (lambda: env.step(zeros(env)), env.reset, env.render, env.get_state, env.profile):
+        with pytest.raises(ClosedEnvError, match="closed"):
+            call()
