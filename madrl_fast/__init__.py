@@ -16,6 +16,7 @@ REGISTRY: dict[str, str] = {
     "pursuit": "madrl_fast.envs.pursuit:PursuitEnv",
     "waterworld": "madrl_fast.envs.waterworld:WaterworldEnv",
     "multiwalker": "madrl_fast.envs.multiwalker:MultiwalkerEnv",
+    "multiant": "madrl_fast.envs.multiant:MultiAntEnv",
 }
 
 

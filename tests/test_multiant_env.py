@@ -1,0 +1,326 @@
+"""Env contract (DESIGN section 4) and behaviour checks of the vectorised Multi-Ant env."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+import madrl_fast as mf
+from madrl_fast.envs.base import ClosedEnvError
+from madrl_fast.envs.multiant import MultiAntState
+from madrl_fast.envs.multiant_model import compile_ant
+
+NOISELESS = dict(pos_noise=0.0, vel_noise=0.0, force_noise=0.0)
+
+
+def random_actions(env, rng) -> np.ndarray:
+    return rng.uniform(-1, 1, (env.num_envs, env.num_agents, 2)).astype(np.float32)
+
+
+def rollout(env, steps: int, seed: int = 0) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    obs, _ = env.reset(seed=seed)
+    trace = [obs.copy()]
+    for _ in range(steps):
+        obs, rew, term, trunc, _ = env.step(random_actions(env, rng))
+        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
+    return trace
+
+
+def traces_equal(a, b) -> bool:
+    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
+
+
+# ------------------------------------------------------------------------ the contract ---
+
+
+@pytest.mark.parametrize("n_legs", [3, 4, 7, 10])
+def test_shapes_dtypes_and_spaces(n_legs: int) -> None:
+    with mf.make("multiant", num_envs=3, n_legs=n_legs) as env:
+        assert env.num_envs == 3 and env.num_agents == n_legs
+        assert env.single_observation_space.shape == (41,)
+        assert env.single_observation_space.dtype == np.float32
+        space = env.single_action_space
+        assert space.shape == (2,) and space.dtype == np.float32
+        assert (space.low == -1).all() and (space.high == 1).all()
+        assert env.metadata["autoreset_mode"].value == "SameStep"
+        obs, info = env.reset(seed=1)
+        assert obs.shape == (3, n_legs, 41) and obs.dtype == np.float32 and info == {}
+        obs, rew, term, trunc, info = env.step(np.zeros((3, n_legs, 2)))
+        assert obs.shape == (3, n_legs, 41) and obs.dtype == np.float32
+        assert np.isfinite(obs).all()
+        assert rew.shape == (3, n_legs) and rew.dtype == np.float32
+        assert (rew == rew[:, :1]).all()  # one team reward for every leg
+        assert term.shape == trunc.shape == (3,) and term.dtype == trunc.dtype == bool
+        assert info["final_obs"].shape == obs.shape
+        assert set(info["episode"]) == {"return", "local_return", "global_return", "length"}
+        assert info["_episode"].shape == info["_final_obs"].shape == (3,)
+        for row in obs.reshape(-1, 41):
+            assert env.single_observation_space.contains(row)
+
+
+def test_buffers_are_reused_views() -> None:
+    with mf.make("multiant", num_envs=2) as env:
+        obs0, _ = env.reset(seed=0)
+        obs1, rew1, term1, _, info1 = env.step(np.zeros((2, 4, 2)))
+        obs2, rew2, term2, _, info2 = env.step(np.ones((2, 4, 2)))
+        assert np.shares_memory(obs0, obs1) and np.shares_memory(obs1, obs2)
+        assert np.shares_memory(rew1, rew2) and np.shares_memory(term1, term2)
+        assert np.shares_memory(info1["final_obs"], info2["final_obs"])
+
+
+def test_determinism_seed_threads_and_batch_independence() -> None:
+    def make(**kw):
+        return mf.make("multiant", n_legs=5, **kw)
+
+    with make(num_envs=4) as a, make(num_envs=4) as b, make(num_envs=4, num_threads=2) as c:
+        ta, tb, tc = rollout(a, 30, seed=5), rollout(b, 30, seed=5), rollout(c, 30, seed=5)
+        assert traces_equal(ta, tb) and traces_equal(ta, tc)
+        assert not traces_equal(ta, rollout(b, 30, seed=6))
+        assert not np.array_equal(ta[0][0], ta[0][1])  # envs of one handle differ
+    # Env e's stream depends only on (seed, e), not on how many envs share the batch.
+    with make(num_envs=2) as two, make(num_envs=5, num_threads=3) as five:
+        two.reset(seed=9)
+        five.reset(seed=9)
+        rng = np.random.default_rng(0)
+        for _ in range(30):
+            acts = rng.uniform(-1, 1, (5, 5, 2)).astype(np.float32)
+            o2, r2, *_ = two.step(acts[:2])
+            o5, r5, *_ = five.step(acts)
+            assert np.array_equal(o2[1], o5[1]) and np.array_equal(r2[1], r5[1])
+        s2, s5 = two.get_state(1), five.get_state(1)
+        assert np.array_equal(s2.qpos, s5.qpos) and np.array_equal(s2.qvel, s5.qvel)
+
+
+def test_construction_seed_and_reset_without_seed_continue_the_stream() -> None:
+    with mf.make("multiant", seed=4) as a, mf.make("multiant", seed=4) as b:
+        with mf.make("multiant", seed=3) as c:
+            assert np.array_equal(a.get_state(0).qpos, b.get_state(0).qpos)
+            assert not np.array_equal(a.get_state(0).qpos, c.get_state(0).qpos)
+        first = a.reset(seed=3)[0].copy()
+        again = a.reset()[0].copy()
+        assert not np.array_equal(first, again)
+        b.reset(seed=3)
+        assert np.array_equal(b.reset()[0], again)
+        assert np.array_equal(a.reset(seed=3)[0], first)
+
+
+def test_reset_noise() -> None:
+    with mf.make("multiant", num_envs=64, **NOISELESS) as env:
+        env.reset(seed=0)
+        qpos0 = env.model.qpos0
+        qpos = np.stack([env.get_state(e).qpos for e in range(64)])
+        qvel = np.stack([env.get_state(e).qvel for e in range(64)])
+        dq = qpos - qpos0
+        assert np.abs(dq).max() <= 0.1 and np.abs(dq).max() > 0.09
+        assert abs(dq.mean()) < 0.01 and abs(dq.std() - 0.2 / np.sqrt(12)) < 0.005
+        assert abs(qvel.mean()) < 0.01 and abs(qvel.std() - 0.1) < 0.005
+
+
+def test_observation_noise_std() -> None:
+    with (
+        mf.make("multiant", num_envs=8) as noisy,
+        mf.make("multiant", num_envs=8, **NOISELESS) as clean,
+    ):
+        noisy.reset(seed=1)
+        clean.reset(seed=1)  # same stream: same reset state, noise only in the observation
+        diff = (noisy._obs.astype(np.float64) - clean._obs).reshape(-1, 41)
+        assert abs(diff.std() - 1e-3) < 1e-4
+        for e in range(8):
+            assert np.array_equal(noisy.get_state(e).qpos, clean.get_state(e).qpos)
+
+
+# --------------------------------------------------- observation and reward vs MuJoCo ---
+
+
+def mujoco_transition(n_legs: int, qpos, qvel, ctrl, frame_skip: int = 5):
+    """A plain MjData reference: the data before and after one env step."""
+    model, tables = compile_ant(n_legs)
+    before = mujoco.MjData(model)
+    before.qpos[:], before.qvel[:] = qpos, qvel
+    mujoco.mj_forward(model, before)
+    after = mujoco.MjData(model)
+    after.qpos[:], after.qvel[:], after.ctrl[:] = qpos, qvel, ctrl
+    mujoco.mj_step(model, after, nstep=frame_skip)
+    mujoco.mj_forward(model, after)
+    return model, tables, before, after
+
+
+def expected_obs(data, tables, leg: int) -> np.ndarray:
+    n = tables.n_legs
+    left, right = (leg - 1) % n, (leg + 1) % n
+    parts = [data.qpos[2:7], data.qvel[0:6]]
+    for j in (leg, left, right):
+        parts += [data.qpos[7 + 2 * j : 9 + 2 * j], data.qvel[6 + 2 * j : 8 + 2 * j]]
+    for body in (f"leg_{leg}", f"hip_{leg}", f"ankle_{leg}"):
+        parts.append(np.clip(data.body(body).cfrc_ext, -1, 1))
+    return np.concatenate(parts)
+
+
+@pytest.mark.parametrize("n_legs", [4, 6])
+def test_observation_and_reward_match_mujoco_state(n_legs: int) -> None:
+    rng = np.random.default_rng(0)
+    with mf.make("multiant", num_envs=2, n_legs=n_legs, **NOISELESS) as env:
+        env.reset(seed=0)
+        # A known state standing on the ground: settle with zero torques first.
+        for _ in range(12):
+            env.step(np.zeros((2, n_legs, 2)))
+        state = env.get_state(1)
+        state.qvel = state.qvel + rng.normal(0, 0.5, state.qvel.shape)
+        obs0 = env.set_state(1, state).copy()
+        action = rng.uniform(-2, 2, (n_legs, 2))  # beyond the box: REF does not clip
+        acts = np.zeros((2, n_legs, 2))
+        acts[1] = action
+        obs, rew, term, trunc, info = env.step(acts)
+        model, tables, before, after = mujoco_transition(
+            n_legs, state.qpos, state.qvel, action.ravel()
+        )
+        torso = tables.torso_body
+        assert not term[1] and not trunc[1]
+        for leg in range(n_legs):
+            np.testing.assert_allclose(obs0[leg], expected_obs(before, tables, leg), atol=1e-6)
+            np.testing.assert_allclose(obs[1, leg], expected_obs(after, tables, leg), atol=1e-6)
+        wrenches = np.clip(after.cfrc_ext, -1, 1)
+        assert np.abs(wrenches).sum() > 0.5  # contacts do take part
+        forward = (after.subtree_com[torso, 0] - before.subtree_com[torso, 0]) / 0.1
+        expected = forward - 0.5 * (action**2).sum() - 0.5e-3 * (wrenches**2).sum() + 1.0
+        np.testing.assert_allclose(rew[1], expected, rtol=1e-5, atol=1e-5)
+        # The control cost here is large and varies with the action: the formula is exercised.
+        assert 0.5 * (action**2).sum() > 1.0
+
+
+def test_clip_actions_option() -> None:
+    def final_state(clip: bool, scale: float):
+        with mf.make("multiant", clip_actions=clip) as env:
+            env.reset(seed=2)
+            acts = np.full((1, 4, 2), scale)
+            _, rew, *_ = env.step(acts)
+            return env.get_state(0).qpos, float(rew[0, 0])
+
+    q_clip, r_clip = final_state(True, 5.0)
+    q_one, r_one = final_state(False, 1.0)
+    q_big, r_big = final_state(False, 5.0)
+    assert np.array_equal(q_clip, q_one) and r_clip == r_one
+    assert not np.array_equal(q_big, q_one) and r_big < r_one - 40  # 0.5 * 8 * (25 - 1)
+
+
+# ------------------------------------------------------ termination, truncation, stats ---
+
+
+def test_termination_on_height_and_same_step_autoreset() -> None:
+    # healthy_z_min 0.6 (default 0.26): a torso thrown downwards from 0.65 passes it in one step.
+    with mf.make("multiant", num_envs=3, healthy_z_min=0.6, **NOISELESS) as env:
+        env.reset(seed=3)
+        low, high = env.get_state(0), env.get_state(2)
+        low.qpos, low.qvel = low.qpos.copy(), np.zeros_like(low.qvel)
+        low.qpos[2], low.qvel[2] = 0.65, -3.0
+        high.qpos = high.qpos.copy()
+        high.qpos[2] = 1.6  # above 1.0 (falls ~5 cm in one step)
+        env.set_state(0, low)
+        env.set_state(2, high)
+        obs, rew, term, trunc, info = env.step(np.zeros((3, 4, 2)))
+        assert term.tolist() == [True, False, True] and not trunc.any()
+        assert info["_final_obs"].tolist() == [True, False, True]
+        final = info["final_obs"]
+        assert final[0, 0, 0] < 0.6 and final[2, 0, 0] > 1.0  # obs[0] is the torso height
+        # obs already belongs to the next episode: reset pose, step counter 0.
+        assert 0.64 < obs[0, 0, 0] < 0.86 and 0.64 < obs[2, 0, 0] < 0.86
+        assert env.get_state(0).step == 0 and env.get_state(1).step == 1
+        ep = info["episode"]
+        assert ep["length"][0] == ep["length"][2] == 1
+        np.testing.assert_allclose(ep["return"][[0, 2]], rew[[0, 2]], rtol=1e-6)
+        obs, rew, term, trunc, info = env.step(np.zeros((3, 4, 2)))
+        assert not term[[0, 2]].any()  # the reset envs run on
+
+
+def test_termination_when_mujoco_resets_an_unstable_simulation(monkeypatch, tmp_path) -> None:
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to ./MUJOCO_LOG.TXT
+    with mf.make("multiant", num_envs=2) as env:
+        env.reset(seed=0)
+        s = env.get_state(1)
+        s.qvel = np.full_like(s.qvel, 1e12)  # finite, but MuJoCo rejects it as unstable
+        env.set_state(1, s)
+        _, _, term, trunc, _ = env.step(np.zeros((2, 4, 2)))
+        assert term.tolist() == [False, True] and not trunc.any()
+
+
+def test_truncation_and_episode_statistics() -> None:
+    with mf.make("multiant", num_envs=3, max_cycles=7) as env:
+        env.reset(seed=1)
+        rng = np.random.default_rng(1)
+        total = np.zeros((3, 4))
+        for t in range(7):
+            obs, rew, term, trunc, info = env.step(0.3 * random_actions(env, rng))
+            total += rew
+            assert not term.any()
+            assert trunc.all() == (t == 6) and trunc.any() == (t == 6)
+        ep = info["episode"]
+        assert (ep["length"] == 7).all()
+        np.testing.assert_allclose(ep["return"], total, rtol=1e-5)
+        np.testing.assert_array_equal(ep["return"], ep["local_return"])
+        np.testing.assert_array_equal(ep["global_return"], ep["return"][:, 0])
+        assert all(env.get_state(e).step == 0 for e in range(3))
+        _, _, _, trunc, _ = env.step(np.zeros((3, 4, 2)))
+        assert not trunc.any()
+
+
+# -------------------------------------------------------------------------- bad inputs ---
+
+
+def test_bad_actions_are_rejected() -> None:
+    with mf.make("multiant", num_envs=2) as env:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match=r"actions must have shape \(2, 4, 2\)"):
+            env.step(np.zeros((2, 4)))
+        with pytest.raises(ValueError, match="finite"):
+            env.step(np.full((2, 4, 2), np.nan))
+        with pytest.raises(ValueError, match="finite"):
+            env.step(np.full((2, 4, 2), 1e300))  # overflows float32
+        with pytest.raises(TypeError, match="real"):
+            env.step(np.full((2, 4, 2), "a"))
+        env.step(np.zeros((2, 4, 2), np.int64))  # integers are fine
+
+
+@pytest.mark.parametrize(
+    "kwargs, error, match",
+    [
+        (dict(n_legs=2), ValueError, "n_legs"),
+        (dict(n_legs=65), ValueError, "n_legs"),
+        (dict(n_legs=4.0), TypeError, "n_legs"),
+        (dict(n_legs=True), TypeError, "n_legs"),
+        (dict(frame_skip=0), ValueError, "frame_skip"),
+        (dict(max_cycles=0), ValueError, "max_cycles"),
+        (dict(pos_noise=-1.0), ValueError, "pos_noise"),
+        (dict(ctrl_cost=float("nan")), ValueError, "ctrl_cost"),
+        (dict(healthy_z_min=0.5, healthy_z_max=0.4), ValueError, "healthy_z_max"),
+        (dict(clip_actions=1), TypeError, "clip_actions"),
+        (dict(colour="red"), TypeError, "unknown multiant option"),
+        (dict(preset="pettingzoo"), ValueError, "preset"),
+        (dict(num_envs=0), ValueError, "num_envs"),
+        (dict(num_threads=0), ValueError, "num_threads"),
+        (dict(seed=-1), ValueError, "seed"),
+    ],
+)
+def test_bad_configs_are_rejected(kwargs: dict, error: type, match: str) -> None:
+    with pytest.raises(error, match=match):
+        mf.make("multiant", **kwargs)
+
+
+def test_bad_state_and_index_and_close() -> None:
+    env = mf.make("multiant", num_envs=2)
+    s = env.get_state(0)
+    with pytest.raises(ValueError, match="qpos must have shape"):
+        env.set_state(0, MultiAntState(s.qpos[:-1], s.qvel))
+    with pytest.raises(ValueError, match="finite"):
+        env.set_state(0, MultiAntState(s.qpos, s.qvel * np.nan))
+    with pytest.raises(IndexError, match="index"):
+        env.get_state(2)
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=-3)
+    env.close()
+    env.close()
+    with pytest.raises(ClosedEnvError):
+        env.step(np.zeros((2, 4, 2)))
+    with pytest.raises(ClosedEnvError):
+        env.reset()
