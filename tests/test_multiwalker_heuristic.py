@@ -1,0 +1,104 @@
+"""The Multi-Walker gait controller (spec 3.10): phase machine by hand, and against a random
+policy in both presets."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import madrl_fast as mf
+from madrl_fast.heuristics import MultiwalkerHeuristic, RandomPolicy, make_policy
+
+
+def push_off_obs() -> np.ndarray:
+    """One walker: leg 0 touching the ground, the supporting hip (leg 1) below 0.1."""
+    obs = np.zeros((1, 1, 31), np.float32)
+    obs[0, 0, 8] = 1.0  # leg 0 contact
+    obs[0, 0, 9] = 0.05  # hip 1 angle
+    obs[0, 0, 6] = 0.5  # knee 0 (+1 shifted)
+    obs[0, 0, 11] = 0.2  # knee 1 (+1 shifted)
+    return obs
+
+
+def test_phase_machine_by_hand() -> None:
+    # First call: stay -> put down (hip 1 < 0.1) -> push off (leg 0 touches), in one call.
+    # Targets then: hip0 0.1 (from put down), knee0 min(0.5, 0.1), knee1 1.0; no hip1 target.
+    first = np.array([0.5 * 0.9 * 0.1, 0.5 * 4 * (0.1 - 0.5), 0.0, min(0.5 * 4 * 0.8, 1.0)])
+    obs = push_off_obs()
+    stateful, stateless = MultiwalkerHeuristic(1, 1), MultiwalkerHeuristic(1, 1, ref_stateless=True)
+    np.testing.assert_allclose(stateful(obs)[0, 0], first, rtol=1e-6)
+    np.testing.assert_allclose(stateless(obs)[0, 0], first, rtol=1e-6)
+    assert stateful.phase[0, 0] == MultiwalkerHeuristic.PUSH_OFF
+    # Second call: the stateful controller is still pushing off (no hip target any more);
+    # REF's stateless one starts over and repeats its first answer.
+    np.testing.assert_allclose(stateful(obs)[0, 0], [0.0, first[1], 0.0, first[3]], rtol=1e-6)
+    np.testing.assert_allclose(stateless(obs)[0, 0], first, rtol=1e-6)
+    # The supporting knee straightened past 0.88: the legs swap roles.
+    obs[0, 0, 11] = 0.9
+    stateful(obs)
+    assert stateful.phase[0, 0] == MultiwalkerHeuristic.STAY and stateful.moving[0, 0] == 1
+
+
+def test_posture_terms_and_reset_mask() -> None:
+    policy = MultiwalkerHeuristic(2, 3)
+    obs = np.zeros((2, 3, 31), np.float32)
+    obs[..., 0], obs[..., 1], obs[..., 3] = 0.2, 0.1, 0.01  # hull angle, angular speed, v_y
+    obs[..., 9] = 0.5  # supporting hip above 0.1: stays on one leg
+    a = policy(obs)
+    hip_posture = -(0.9 * (0.0 - 0.2) - 1.5 * 0.1)
+    want = 0.5 * np.array([0.9 * 1.1 + hip_posture, 4 * (-0.6) - 0.15, hip_posture, 4 * 0.1 - 0.15])
+    np.testing.assert_allclose(a, np.broadcast_to(np.clip(want, -1, 1), a.shape), rtol=1e-5)
+    policy.phase[:] = MultiwalkerHeuristic.PUSH_OFF
+    policy.moving[:] = 1
+    policy.reset(np.array([False, True]))
+    assert (policy.phase[0] == MultiwalkerHeuristic.PUSH_OFF).all() and (
+        policy.moving[0] == 1
+    ).all()
+    assert (policy.phase[1] == MultiwalkerHeuristic.STAY).all() and (policy.moving[1] == 0).all()
+    with pytest.raises(ValueError, match="leading shape"):
+        policy(np.zeros((1, 3, 31)))
+
+
+def evaluate(env, policy, episodes: int) -> tuple[float, float, float]:
+    """Mean and standard error of the global return of the first episodes, and the mean
+    package progress per episode (metres)."""
+    obs, _ = env.reset(seed=0)
+    policy.reset(None)
+    start = np.array([env.get_state(e).package[0] for e in range(env.num_envs)])
+    last = start.copy()
+    returns: list[float] = []
+    progress: list[float] = []
+    while len(returns) < episodes:
+        obs, _, _, _, info = env.step(policy(obs))
+        done = info["_episode"]
+        returns += info["episode"]["global_return"][done].tolist()
+        progress += (last - start)[done].tolist()
+        policy.reset(done)
+        now = np.array([env.get_state(e).package[0] for e in range(env.num_envs)])
+        start = np.where(done, now, start)  # the autoreset episode's start
+        last = now
+    r = np.asarray(returns[:episodes])
+    return r.mean(), r.std(ddof=1) / np.sqrt(episodes), float(np.mean(progress[:episodes]))
+
+
+def test_heuristic_beats_random_in_the_pettingzoo_preset() -> None:
+    with mf.make("multiwalker", num_envs=16, preset="pettingzoo", max_cycles=300) as env:
+        heur = evaluate(env, make_policy(env), 32)
+        rand = evaluate(env, RandomPolicy(env, seed=1), 32)
+    assert heur[0] - 2 * heur[1] > rand[0] + 2 * rand[1], (heur, rand)
+
+
+# In the paper preset the -100 per fallen walker dominates the return and every walker falls
+# sooner or later, so neither controller's return is clearly above random's there (see the
+# README figures); what the gait does achieve is carrying the package forward.  The persistent
+# gait stalls and topples after REF's zero-action reset step in that preset, so the paper case
+# runs REF's own stateless controller.
+@pytest.mark.parametrize(
+    "preset, options",
+    [("pettingzoo", {}), ("paper", dict(ref_stateless=True))],
+)
+def test_heuristic_moves_the_package_forward(preset: str, options: dict) -> None:
+    with mf.make("multiwalker", num_envs=16, preset=preset, max_cycles=300) as env:
+        heur = evaluate(env, make_policy(env, **options), 32)
+        rand = evaluate(env, RandomPolicy(env, seed=1), 32)
+    assert heur[2] > 0.5 and heur[2] > rand[2] + 0.5, (heur, rand)
