@@ -7,6 +7,7 @@ Speed targets are shown by this script, never asserted by timed tests.  Usage::
     python -m madrl_fast.bench pursuit --large --memory     # + paper's large task, RSS growth
     python -m madrl_fast.bench pursuit --quick --json out.json   # CI-sized run, results as JSON
     python -m madrl_fast.bench waterworld --vs-pettingzoo --pz-waterworld-path DIR
+    python -m madrl_fast.bench multiwalker --vs-pettingzoo  # + multiwalker_v9, kernel profile
 
 Measurements (all actions are pre-drawn before timing; warm-up steps are not timed):
 
@@ -17,6 +18,8 @@ Measurements (all actions are pre-drawn before timing; warm-up steps are not tim
   of the large and the default config (best single-thread num_envs) with their ratio (and
   PettingZoo's ms per env step, for a handful of steps, with ``--vs-pettingzoo``);
 * ``--memory``: resident set size before and after ~one million env steps.
+* kernel profile (tasks with timers: Multi-Walker): shares of a step spent in Box2D's world
+  step, the lidar ray casts, world rebuilds and the rest of the kernel, 1 thread.
 
 Waterworld's counterpart, ``waterworld_v4``, left PettingZoo after 1.25.0 (and needs
 ``pymunk<7``), so it cannot share an interpreter with the installed PettingZoo: it runs in a
@@ -120,6 +123,8 @@ class Task:
     pettingzoo: Callable[[Any], tuple[Any, dict[str, Any]]] | None = None
     pettingzoo_external: ExternalPettingZoo | None = None
     large_target: float | None = None
+    kernel_profile: Callable[..., dict[str, Any]] | None = None
+    """``(task, preset, config, num_envs, seconds, seed) -> dict``: the kernel's own timers."""
 
 
 def _make(env_id: str) -> Callable[..., Any]:
@@ -162,6 +167,57 @@ def _waterworld_v4_kwargs(cfg: Any) -> dict[str, Any]:
     )
 
 
+def _multiwalker_pettingzoo(cfg: Any) -> tuple[Any, dict[str, Any]]:
+    try:
+        from pettingzoo.sisl import multiwalker_v9
+    except (ImportError, gym.error.Error) as exc:  # sisl raises DependencyNotInstalled
+        raise ImportError(f"pettingzoo.sisl.multiwalker_v9 is not importable ({exc})") from exc
+    from madrl_fast.envs.multiwalker import pettingzoo_kwargs
+
+    kwargs = pettingzoo_kwargs(cfg)
+    return multiwalker_v9.parallel_env(render_mode=None, **kwargs), kwargs
+
+
+def _multiwalker_profile(
+    task: Task, preset: str, config: dict[str, Any], num_envs: int, seconds: float, seed: int
+) -> dict[str, Any]:
+    """Random actions on one thread with the kernel's timers on: where a step's time goes
+    (Box2D stepping, lidar ray casts, world rebuilds at autoresets, the rest of the kernel,
+    and the Python side of ``env.step``)."""
+    with task.make(
+        num_envs=num_envs, num_threads=1, seed=seed, preset=preset, profile=True, **config
+    ) as env:
+        actions = itertools.cycle(_action_pool(env, np.random.default_rng(seed)))
+        env.reset(seed=seed)
+        for _ in range(20):
+            env.step(next(actions))
+        env.profile(clear=True)
+        steps, t0 = 0, time.perf_counter()
+        while time.perf_counter() - t0 < seconds:
+            for _ in range(10):
+                env.step(next(actions))
+            steps += 10
+        wall = time.perf_counter() - t0
+        p = env.profile()
+    box2d = p.physics_s + p.lidar_s + p.build_s
+    return {
+        "num_envs": num_envs,
+        "steps": steps,
+        "env_steps": p.env_steps,
+        "wall_s": wall,
+        "call_s": p.call_s,
+        "env_s": p.env_s,
+        "physics_s": p.physics_s,
+        "lidar_s": p.lidar_s,
+        "build_s": p.build_s,
+        "box2d_s": box2d,
+        "kernel_overhead": (p.env_s - box2d) / p.env_s,
+        "call_overhead": (p.call_s - box2d) / p.call_s,
+        "python_overhead": (wall - p.call_s) / wall,
+        "us_per_env_step": wall / p.env_steps * 1e6,
+    }
+
+
 TASKS: dict[str, Task] = {
     "pursuit": Task(
         make=_make("pursuit"),
@@ -194,6 +250,14 @@ TASKS: dict[str, Task] = {
             versions=("pettingzoo", "pymunk"),
         ),
         large_target=3.0,
+    ),
+    "multiwalker": Task(
+        make=_make("multiwalker"),
+        default_config=dict(n_walkers=3),
+        presets=("pettingzoo", "paper"),
+        large_config=dict(n_walkers=10),
+        pettingzoo=_multiwalker_pettingzoo,
+        kernel_profile=_multiwalker_profile,
     ),
 }
 
@@ -662,11 +726,15 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
 
     # 2. PettingZoo on the same configuration.
     if args.vs_pettingzoo:
-        results["pettingzoo"] = _vs_pettingzoo(args, task, resolved, single)
+        results["pettingzoo"] = _vs_pettingzoo(args, task, resolved, single, sweep)
 
     # 3. The paper's large task.
     if args.large:
         results["large"] = _large(args, task, ours, single)
+
+    # 3b. The kernel's own timers.
+    if task.kernel_profile is not None:
+        results["kernel_profile"] = _kernel_profile(args, task)
 
     # 4. Memory stays flat.
     if args.memory:
@@ -716,6 +784,7 @@ def _vs_pettingzoo(
     task: Task,
     resolved: Any,
     single: dict[int, dict[str, Any]],
+    sweep: Sequence[dict[str, Any]] = (),
 ) -> dict[str, Any]:
     where = " in a subprocess" if task.pettingzoo_external is not None else ""
     _print(f"PettingZoo on the same configuration{where}, >= {args.pz_seconds:g} s ...")
@@ -738,12 +807,46 @@ def _vs_pettingzoo(
         f" -> {ratio['num_envs_1']:,.1f}x{note}",
         f"  ours, 1 thread, num_envs={best['num_envs']} (best): "
         f"{_fmt(best['agent_steps_per_s'])} agent-steps/s -> {ratio['best']:,.1f}x{note}",
-        "",
     )
     out = {**pz, "ours_num_envs_1": single[1], "ours_best": best, "ratio": ratio}
+    # The best sweep point on each larger thread count, against the same PettingZoo figure.
+    for threads in sorted({r["num_threads"] for r in sweep} - {1}):
+        top = max(
+            (r for r in sweep if r["num_threads"] == threads),
+            key=lambda r: r["agent_steps_per_s"],
+        )
+        ratio[f"threads_{threads}"] = top["agent_steps_per_s"] / pz["agent_steps_per_s"]
+        out[f"ours_threads_{threads}"] = top
+        _print(
+            f"  ours, {threads} threads, num_envs={top['num_envs']} (best): "
+            f"{_fmt(top['agent_steps_per_s'])} agent-steps/s -> "
+            f"{ratio[f'threads_{threads}']:,.1f}x{note}"
+        )
+    _print("")
     if task.pettingzoo_external is not None:
         out["note"] = task.pettingzoo_external.note
     return out
+
+
+def _kernel_profile(args: argparse.Namespace, task: Task) -> dict[str, Any]:
+    """Times the default config with the kernel's timers (1 thread, the sweep's largest
+    num_envs up to 64) and prints the shares of a step."""
+    num_envs = min(64, max(args.num_envs))
+    _print(f"kernel profile: {num_envs} envs, 1 thread, >= {args.seconds:g} s ...")
+    prof = task.kernel_profile(
+        task, args.preset, task.default_config, num_envs, args.seconds, args.seed
+    )
+    env_s = prof["env_s"]
+    _print(
+        f"  {prof['us_per_env_step']:.1f} µs per env step (wall, env.step included); of the "
+        f"kernel's per-env time: Box2D step {prof['physics_s'] / env_s:.1%}, lidar ray casts "
+        f"{prof['lidar_s'] / env_s:.1%}, world rebuilds {prof['build_s'] / env_s:.1%}, "
+        f"the rest of the kernel {prof['kernel_overhead']:.1%}",
+        f"  whole native call beyond Box2D: {prof['call_overhead']:.1%}; Python side of "
+        f"env.step: {prof['python_overhead']:.1%} of wall time",
+        "",
+    )
+    return prof
 
 
 def _large(
