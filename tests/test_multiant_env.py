@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
-import mujoco
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
 import madrl_fast as mf
 from madrl_fast.envs.base import ClosedEnvError
+from madrl_fast.envs.mujoco_gl import mujoco  # (not `import mujoco`: MUJOCO_GL first)
 from madrl_fast.envs.multiant import MultiAntState
 from madrl_fast.envs.multiant_model import compile_ant
 
@@ -324,3 +328,45 @@ def test_bad_state_and_index_and_close() -> None:
         env.step(np.zeros((2, 4, 2)))
     with pytest.raises(ClosedEnvError):
         env.reset()
+
+
+# --------------------------------------------------------------------------- rendering ---
+
+
+def test_render_frames_show_the_ant() -> None:
+    with mf.make("multiant", num_envs=2, n_legs=5) as env:
+        env.reset(seed=0)
+        env.step(np.ones((2, 5, 2)))
+        frame = env.render(1)
+        assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8
+        rgb = frame.astype(int)
+        ant = (rgb[..., 0] > rgb[..., 1] + 30) & (rgb[..., 1] > rgb[..., 2] + 20)  # orange-brown
+        assert 2_000 < ant.sum() < 0.5 * ant.size  # the floor is green-white, the sky black
+        s = env.get_state(1)
+        s.qpos = s.qpos.copy()
+        s.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # upside down: another picture
+        env.set_state(1, s)
+        assert not np.array_equal(env.render(1), frame)
+        with pytest.raises(IndexError, match="index"):
+            env.render(2)
+
+
+def test_render_without_an_opengl_backend_is_a_clear_error(tmp_path) -> None:
+    # GLFW without a display cannot start: the env must say what to install, not crash.
+    code = "import numpy as np, madrl_fast as mf\nenv = mf.make('multiant')\nenv.render(0)\n"
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["MUJOCO_GL"] = "glfw"
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    env["PYTHONPATH"] = os.pathsep.join([root, env.get("PYTHONPATH", "")])
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        env=env,
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 1, done.stderr  # a Python exception, not a signal
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("RuntimeError: MuJoCo's offscreen renderer could not start")
+    assert "MUJOCO_GL=glfw" in last and "libegl1" in last and "libosmesa6" in last

@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import math
 
-import mujoco
 import numpy as np
 import pytest
 
 from madrl_fast.envs.counter_rng import CounterRng
+from madrl_fast.envs.mujoco_gl import mujoco  # (not `import mujoco`: MUJOCO_GL first)
 from madrl_fast.envs.multiant_model import (
     ankle_axis_and_range,
     ant_mjcf,

@@ -79,3 +79,11 @@ def test_missing_agents_take_zero_torque():
             np.testing.assert_array_equal(obs_a[agent], obs_b[agent])
     a.close()
     b.close()
+
+
+def test_render_rgb_array():
+    env = small(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (480, 640, 3) and frame.dtype == np.uint8 and frame.std() > 10
+    env.close()

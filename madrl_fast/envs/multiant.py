@@ -59,9 +59,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
-import mujoco
 import numpy as np
-from mujoco.batch import Batch
 
 from madrl_fast.envs.base import (
     VecEnv,
@@ -72,6 +70,7 @@ from madrl_fast.envs.base import (
     check_runtime,
 )
 from madrl_fast.envs.counter_rng import CounterRng
+from madrl_fast.envs.mujoco_gl import mujoco
 from madrl_fast.envs.multiant_model import (
     MAX_LEGS,
     MIN_LEGS,
@@ -220,7 +219,7 @@ class MultiAntEnv(VecEnv):
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_legs, num_threads
         self.model, self.tables = compile_ant(cfg.n_legs, cfg.leg_length)
-        self.batch = Batch(self.model, num_envs, num_threads)
+        self.batch = mujoco.batch.Batch(self.model, num_envs, num_threads)
         self.obs_shape = (OBS_DIM,)
         self.single_observation_space = gym.spaces.Box(
             -OBS_BOUND, OBS_BOUND, self.obs_shape, np.float32
@@ -228,6 +227,7 @@ class MultiAntEnv(VecEnv):
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self._bind()
         self._allocate()
+        self._renderer = None  # an AntRenderer, made by the first render()
         self._rng = CounterRng(num_envs, seed)
         self._closed = False
         self._reset_rows(np.arange(num_envs))
@@ -353,11 +353,18 @@ class MultiAntEnv(VecEnv):
         self._reset_rows(rows)
 
     def _render(self, index: int) -> np.ndarray:
-        from madrl_fast.envs.multiant_render import render_frame
+        """MuJoCo's offscreen frame of env ``index``; a RuntimeError naming what to install
+        where no OpenGL backend is available (see :mod:`madrl_fast.envs.mujoco_gl`)."""
+        if self._renderer is None:
+            from madrl_fast.envs.multiant_render import AntRenderer
 
-        return render_frame(self.model, self.batch.get_data(index), self.tables.torso_body)
+            self._renderer = AntRenderer(self.model, self.tables.torso_body)
+        return self._renderer.frame(self.batch.get_data(index))
 
     def _close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
         self.batch = None
         self._qpos = self._qvel = self._ctrl = self._cfrc = self._com = None
 

@@ -24,8 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import mujoco
 import numpy as np
+
+from madrl_fast.envs.mujoco_gl import mujoco
 
 MIN_LEGS = 3
 MAX_LEGS = 64  # a generous cap: the hip circle has room for ~70 capsules of radius 0.08
