@@ -1,17 +1,24 @@
 // waterworld.cpp -- batched Waterworld kernel (spec section 2, the REF dynamics of the paper).
 //
 // WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
-// velocities in the unit square, its RNG and episode accumulators.  Contacts and sensing look
-// only at objects within kGridSpan cells of a uniform grid whose cells are at least
-// reach / kGridSpan wide, and each nearby object is tested only against the rays whose angle it
-// can cover, so the cost grows with the objects actually in range.  All arithmetic is in double, in a
-// fixed order (and without FMA contraction), so the kernel matches the plain-Python reference.
+// velocities in the unit square, its RNG and episode accumulators.  Each class of objects is
+// bucketed into a uniform grid (cells of reach / kGridSpan) with its positions copied in bucket
+// order; sensing walks only the cells that intersect the sensing disc, and tests each object in
+// reach only against the rays whose angle it can cover (the two rays around its bearing when it
+// is far enough away), so the cost grows with the objects actually in range.  The per-ray tests
+// run two rays at a time and without data-dependent branches where SSE2 exists (a plain scalar
+// version otherwise).  All arithmetic is in double, in a fixed order (and without FMA
+// contraction), so the kernel matches the plain-Python reference bit for bit.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <limits>
 #include <memory>
 #include <string>
 #include <vector>
+#if defined(__SSE2__)
+#include <emmintrin.h>
+#endif
 
 #include "common.hpp"
 
@@ -21,7 +28,7 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
 constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
-constexpr int kGridSpan = 2;  // neighbourhood half-width in cells; cells are >= reach / span
+constexpr int kGridSpan = 4;  // cells are >= reach / kGridSpan wide
 
 struct Vec2 {
   double x = 0.0, y = 0.0;
@@ -33,6 +40,7 @@ struct Group {
   std::vector<Vec2> pos, vel;
   std::vector<int> cell_start;  // bucket c holds items [cell_start[c], cell_start[c + 1])
   std::vector<int> items;       // item indices sorted by cell
+  std::vector<double> sx, sy, svx, svy;  // positions and velocities in the same (bucket) order
   std::vector<int> cell_of;     // scratch: each item's cell
   std::vector<int> cursor;      // scratch: next free slot per bucket
 };
@@ -45,7 +53,26 @@ double HalfAngleBound(double w, double d2) {
 }
 
 // Cheap atan2 with error below 0.005 rad: only used to choose candidate rays, never as a value.
-double RoughAtan2(double y, double x) {
+// Its quadrant decisions are data-dependent coin flips that a branch predictor keeps getting
+// wrong, so with SSE2 they are masks (baseline x86-64 has no blend instruction).
+[[gnu::always_inline]] inline double RoughAtan2(double y, double x) {
+#if defined(__SSE2__)
+  const __m128d sign = _mm_set_sd(-0.0), vx = _mm_set_sd(x), vy = _mm_set_sd(y);
+  const __m128d ax = _mm_andnot_pd(sign, vx), ay = _mm_andnot_pd(sign, vy);
+  const __m128d hi = _mm_max_sd(ax, ay);
+  if (_mm_cvtsd_f64(hi) == 0.0) return 0.0;
+  const __m128d z = _mm_div_sd(_mm_min_sd(ax, ay), hi);
+  const __m128d one = _mm_set_sd(1.0);
+  __m128d a = _mm_mul_sd(
+      z, _mm_add_sd(_mm_set_sd(kPi / 4), _mm_mul_sd(_mm_set_sd(0.273), _mm_sub_sd(one, z))));
+  auto blend = [](__m128d mask, __m128d t, __m128d f) {
+    return _mm_or_pd(_mm_and_pd(mask, t), _mm_andnot_pd(mask, f));
+  };
+  a = blend(_mm_cmpgt_sd(ay, ax), _mm_sub_sd(_mm_set_sd(kPi / 2), a), a);
+  a = blend(_mm_cmplt_sd(vx, _mm_setzero_pd()), _mm_sub_sd(_mm_set_sd(kPi), a), a);
+  a = blend(_mm_cmplt_sd(vy, _mm_setzero_pd()), _mm_xor_pd(a, sign), a);
+  return _mm_cvtsd_f64(a);
+#else
   const double ax = std::fabs(x), ay = std::fabs(y);
   if (ax == 0.0 && ay == 0.0) return 0.0;
   const double z = std::min(ax, ay) / std::max(ax, ay);
@@ -53,6 +80,7 @@ double RoughAtan2(double y, double x) {
   if (ay > ax) a = kPi / 2 - a;
   if (x < 0) a = kPi - a;
   return y < 0 ? -a : a;
+#endif
 }
 
 // floor and ceil for |x| < 2^31 without a libm call (baseline x86-64 has no SSE4.1 round).
@@ -69,6 +97,203 @@ int ObsDim(const MadrlWaterworldConfig& c) {
   return (c.speed_features ? 7 : 4) * c.n_sensors + 2 + (c.include_id ? 1 : 0);
 }
 
+enum SensedClass { kObstacle = 0, kFood = 1, kPoison = 2, kPursuers = 3 };
+
+// Constants of the ray search for one class of sensed objects, fixed at construction.
+struct SenseClass {
+  SenseClass() = default;
+  SenseClass(const MadrlWaterworldConfig& cfg, double radius) {
+    // REF quirk: the ray's half-width is the sensing pursuer's radius and the range test ignores
+    // the object's size; fixed: both use the object's radius.
+    w = cfg.ref_sensor_radius ? static_cast<double>(cfg.radius) : radius;
+    limit = cfg.ref_sensor_radius ? cfg.sensor_range : cfg.sensor_range + radius;
+    reach = limit + w;
+    reach2 = reach * reach * (1.0 + 1e-9);
+    close_d2 = w * w * (1.0 + 1e-6);
+    // Beyond two_ray_d2 the disc subtends asin(w / d) <= spacing - slack, so at most the two
+    // rays bracketing its (rough) bearing can see it.  Needs spacing - slack below a right angle.
+    const double margin = 2.0 * kPi / cfg.n_sensors - kAngleSlack;
+    const bool usable = cfg.n_sensors >= 4 && margin > 0.0 && margin < kPi / 2;
+    const double sin_margin = usable ? std::sin(margin) : 1.0;
+    two_ray_d2 = usable ? w * w / (sin_margin * sin_margin) * (1.0 + 1e-6) : 1e300;
+  }
+  double w = 0.0;           // ray half-width
+  double limit = 0.0;       // largest projection along a ray that counts as seen
+  double reach = 0.0;       // farthest centre that any ray can see
+  double reach2 = 0.0;      // its square, with slack
+  double close_d2 = 0.0;    // closer than this every ray is a candidate
+  double two_ray_d2 = 0.0;  // farther than this only two rays are
+};
+
+// The nearest object of one class along each ray of one pursuer moving at v (spec 2.3): each ray
+// keeps the sensed object with the smallest projection, the lowest index on ties.  Unseen rays
+// hold kUnseen.  The constants live in locals so that stores to the result arrays (which the
+// compiler cannot tell apart from other doubles) never force them to be reloaded.
+constexpr double kUnseen = std::numeric_limits<double>::infinity();
+
+// Loops of the two shapes below are not vectorised by GCC for baseline x86-64, hence SSE2.
+// out[k] = float(in[k]), or 0 where in[k] is kUnseen (when zero_unseen).
+void ToFloat(const double* in, float* out, int n, bool zero_unseen) {
+  int k = 0;
+#if defined(__SSE2__)
+  const __m128d unseen = _mm_set1_pd(kUnseen);
+  const __m128d keep_all = _mm_castsi128_pd(_mm_set1_epi32(-1));
+  for (; k + 2 <= n; k += 2) {
+    const __m128d v = _mm_loadu_pd(in + k);
+    const __m128d keep = zero_unseen ? _mm_cmpneq_pd(v, unseen) : keep_all;
+    _mm_storel_pi(reinterpret_cast<__m64*>(out + k), _mm_cvtpd_ps(_mm_and_pd(v, keep)));
+  }
+#endif
+  for (; k < n; ++k) out[k] = zero_unseen && in[k] == kUnseen ? 0.0f : static_cast<float>(in[k]);
+}
+
+void Fill(double* out, int n, double value) {
+  int k = 0;
+#if defined(__SSE2__)
+  const __m128d v = _mm_set1_pd(value);
+  for (; k + 2 <= n; k += 2) _mm_storeu_pd(out + k, v);
+#endif
+  for (; k < n; ++k) out[k] = value;
+}
+
+// One object offered to the rays of one pursuer: its offset, squared distance, velocity
+// relative to the pursuer, and index.
+struct Candidate {
+  double dx, dy, d2, rel_vx, rel_vy;
+  int j;
+};
+
+// The rays of one pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0,
+// so that the two rays around any bearing are adjacent slots (k, k + 1).  Results found in the
+// spare slot are merged into slot 0 by RaySearch::Finish.
+struct RayFan {
+  std::vector<double> x, y;
+};
+
+class RaySearch {
+ public:
+  RaySearch(const SenseClass& c, const RayFan& fan, int k_rays, double* best_s, int* best_index,
+            double* best_speed)
+      : c_(c), ray_x_(fan.x.data()), ray_y_(fan.y.data()), k_rays_(k_rays), best_s_(best_s),
+        best_index_(best_index), best_speed_(best_speed) {
+    Fill(best_s, k_rays + 1, kUnseen);
+    Fill(best_speed, k_rays + 1, 0.0);
+  }
+
+  // Whether a candidate at squared distance d2 can be seen at all, and if so whether only the
+  // two rays around its bearing can see it.
+  bool InReach(double d2) const { return d2 <= c_.reach2; }
+  bool Far(double d2) const { return d2 > c_.two_ray_d2; }
+
+  // A far candidate: only the two rays bracketing its bearing.
+  void OfferFar(const Candidate& o) {
+    const int k_rays = k_rays_;
+    const double rays_per_radian = k_rays / (2.0 * kPi);
+    const int kk = FloorInt(RoughAtan2(o.dy, o.dx) * rays_per_radian);  // in [-k/2 - 1, k/2]
+    TestRays<2>(kk < 0 ? kk + k_rays : kk, o);
+  }
+
+  // A near candidate: every ray within its angular half-width (all rays when very close).
+  void OfferNear(const Candidate& o) {
+    const int k_rays = k_rays_;
+    const double rays_per_radian = k_rays / (2.0 * kPi);
+    int k0 = 0, k1 = k_rays - 1;
+    if (o.d2 > c_.close_d2) {
+      const double theta = RoughAtan2(o.dy, o.dx);  // in [-pi, pi], so k0 >= -k_rays
+      const double half = HalfAngleBound(c_.w, o.d2) + kAngleSlack;
+      // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
+      k0 = CeilInt((theta - half) * rays_per_radian);
+      k1 = FloorInt((theta + half) * rays_per_radian);
+      if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
+    }
+    for (int kk = k0; kk <= k1; ++kk)
+      TestRays<1>(kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk), o);
+  }
+
+  void Offer(const Candidate& o) {
+    if (!InReach(o.d2)) return;
+    if (Far(o.d2))
+      OfferFar(o);
+    else
+      OfferNear(o);
+  }
+
+  // Folds the spare slot into ray 0 (same ray, same arithmetic, so the usual rule decides).
+  void Finish() {
+    const int k = k_rays_;
+    const double s = best_s_[k], best = best_s_[0];
+    if (s < best || (s == best && s != kUnseen && best_index_[k] < best_index_[0])) {
+      best_s_[0] = s;
+      best_index_[0] = best_index_[k];
+      best_speed_[0] = best_speed_[k];
+    }
+  }
+
+ private:
+  // Fan slots k .. k + kLanes - 1 see the object if it passes within the half-width, in front,
+  // within the limit; each takes it if nearer than its best so far.  Branch-free with SSE2
+  // (one or two lanes); exact ties, which need the index rule, go to TestExact.
+  template <int kLanes>
+  void TestRays(int k, const Candidate& o) {
+#if defined(__SSE2__)
+    static_assert(kLanes == 1 || kLanes == 2, "one or two rays per call");
+    auto load = [](const double* ptr) {
+      return kLanes == 2 ? _mm_loadu_pd(ptr) : _mm_load_sd(ptr);
+    };
+    auto store = [](double* ptr, __m128d v) {
+      if (kLanes == 2)
+        _mm_storeu_pd(ptr, v);
+      else
+        _mm_store_sd(ptr, v);
+    };
+    constexpr int kAll = (1 << kLanes) - 1;
+    const __m128d rx = load(ray_x_ + k), ry = load(ray_y_ + k);
+    const __m128d s =
+        _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.dx)), _mm_mul_pd(ry, _mm_set1_pd(o.dy)));
+    const __m128d perp2 = _mm_sub_pd(_mm_set1_pd(o.d2), _mm_mul_pd(s, s));
+    const __m128d seen = _mm_and_pd(
+        _mm_and_pd(_mm_cmpge_pd(s, _mm_setzero_pd()), _mm_cmple_pd(s, _mm_set1_pd(c_.limit))),
+        _mm_cmple_pd(perp2, _mm_set1_pd(c_.w * c_.w)));
+    const __m128d best = load(best_s_ + k);
+    if (_mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best))) & kAll) {
+      for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
+      return;
+    }
+    const __m128d take = _mm_and_pd(seen, _mm_cmplt_pd(s, best));
+    const __m128d speed = _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.rel_vx)),
+                                     _mm_mul_pd(ry, _mm_set1_pd(o.rel_vy)));
+    const __m128d old_speed = load(best_speed_ + k);
+    store(best_s_ + k, _mm_or_pd(_mm_and_pd(take, s), _mm_andnot_pd(take, best)));
+    store(best_speed_ + k, _mm_or_pd(_mm_and_pd(take, speed), _mm_andnot_pd(take, old_speed)));
+    const int taken = _mm_movemask_pd(take);
+    for (int lane = 0; lane < kLanes; ++lane) {  // masked, as a branch here mispredicts
+      const int mask = -((taken >> lane) & 1);
+      best_index_[k + lane] ^= (best_index_[k + lane] ^ o.j) & mask;
+    }
+#else
+    for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
+#endif
+  }
+
+  // The same test for one slot in plain scalar code, with the lowest-index rule on ties.
+  void TestExact(int k, const Candidate& o) {
+    const double s = ray_x_[k] * o.dx + ray_y_[k] * o.dy;
+    if (s < 0.0 || s > c_.limit || o.d2 - s * s > c_.w * c_.w) return;
+    if (s > best_s_[k] || (s == best_s_[k] && o.j > best_index_[k])) return;
+    best_s_[k] = s;
+    best_index_[k] = o.j;
+    best_speed_[k] = ray_x_[k] * o.rel_vx + ray_y_[k] * o.rel_vy;
+  }
+
+  const SenseClass c_;
+  const double* ray_x_;
+  const double* ray_y_;
+  const int k_rays_;
+  double* best_s_;
+  int* best_index_;
+  double* best_speed_;
+};
+
 class WaterworldWorld {
  public:
   explicit WaterworldWorld(const MadrlWaterworldConfig& cfg) : cfg_(cfg) {
@@ -77,27 +302,39 @@ class WaterworldWorld {
     InitGroup(&food_, cfg.n_evaders, 2.0 * r);
     InitGroup(&poison_, cfg.n_poison, 0.75 * r);
     const int k = cfg.n_sensors;
-    for (int i = 0; i < k; ++i) {
-      const double phi = 2.0 * kPi * i / k;
-      rays_.push_back({std::cos(phi), std::sin(phi)});
+    for (int i = 0; i <= k; ++i) {  // the last is the spare copy of ray 0
+      const double phi = 2.0 * kPi * (i % k) / k;
+      rays_.x.push_back(std::cos(phi));
+      rays_.y.push_back(std::sin(phi));
     }
     // The farthest a sensed centre can be: range + object radius along the ray, plus the ray's
     // half-width across it.
     const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
     const double reach = cfg.sensor_range + 2.0 * widest + r;
-    // Cells of at least reach / kGridSpan, searched kGridSpan cells around the pursuer's: finer
-    // cells than the reach skip more of the arena when it is crowded.
-    grid_ = std::max(1, std::min(256, static_cast<int>(kGridSpan / reach)));
+    // Cells of at least reach / kGridSpan (finer cells let sensing skip more of a crowded
+    // arena), but no more cells than about one per object (which
+    // would only add bucket overhead per step).
+    const int objects = cfg.n_pursuers + cfg.n_evaders + cfg.n_poison;
+    const int by_reach = static_cast<int>(kGridSpan / reach);
+    const int by_count = static_cast<int>(std::sqrt(static_cast<double>(objects)));
+    grid_ = std::max(1, std::min({256, by_reach, by_count}));
     // Contacts (pursuer radius + food radius at most) need only the cells that distance spans.
     contact_span_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_)));
     for (Group* g : {&pursuers_, &food_, &poison_}) {
       g->cell_start.assign(grid_ * grid_ + 1, 0);
       g->cursor.assign(grid_ * grid_, 0);
     }
+    sense_[kObstacle] = SenseClass(cfg, cfg.obstacle_radius);
+    sense_[kFood] = SenseClass(cfg, food_.radius);
+    sense_[kPoison] = SenseClass(cfg, poison_.radius);
+    sense_[kPursuers] = SenseClass(cfg, pursuers_.radius);
     zero_actions_.assign(2 * cfg.n_pursuers, 0.0f);
-    best_s_.resize(k);
-    best_speed_.resize(k);
-    best_index_.resize(k);
+    best_s_.resize(k + 1);  // + the spare slot of RayFan
+    best_speed_.resize(k + 1);
+    best_index_.resize(k + 1);
+    const int most = std::max({cfg.n_pursuers, cfg.n_evaders, cfg.n_poison}) + 1;
+    far_.resize(most);
+    near_.resize(most);
     local_.resize(cfg.n_pursuers);
     control_.resize(cfg.n_pursuers);
     touch_food_.resize(cfg.n_pursuers);
@@ -214,6 +451,7 @@ class WaterworldWorld {
     g->pos.assign(n, Vec2{});
     g->vel.assign(n, Vec2{});
     g->items.assign(n, 0);
+    for (auto* v : {&g->sx, &g->sy, &g->svx, &g->svy}) v->assign(n, 0.0);
     g->cell_of.assign(n, 0);
   }
   static void CopyOut(const Group& g, double* pos, double* vel) {
@@ -337,14 +575,41 @@ class WaterworldWorld {
     }
     for (size_t c = 1; c < g->cell_start.size(); ++c) g->cell_start[c] += g->cell_start[c - 1];
     std::copy(g->cell_start.begin(), g->cell_start.end() - 1, g->cursor.begin());
-    for (int j = 0; j < n; ++j) g->items[g->cursor[g->cell_of[j]]++] = j;
+    for (int j = 0; j < n; ++j) {
+      const int k = g->cursor[g->cell_of[j]]++;
+      g->items[k] = j;
+      g->sx[k] = g->pos[j].x;
+      g->sy[k] = g->pos[j].y;
+      g->svx[k] = g->vel[j].x;
+      g->svy[k] = g->vel[j].y;
+    }
   }
 
-  // Calls fn(j) for every item of `g` within `span` cells of p's cell (span = kGridSpan covers
-  // the sensing reach; contacts, far shorter than a cell, need only span 1).  The cells of one
-  // grid column are consecutive buckets, so each column is one contiguous run of items.
+  // Calls fn(slot) for every bucket slot of `g` whose cell intersects the disc of radius `reach`
+  // around p (a superset of the items within reach).  Edge cells extend to infinity, as
+  // CellIndex clamps, so items outside the unit square are still found.
   template <typename Fn>
-  void ForNear(const Group& g, const Vec2& p, Fn&& fn, int span = kGridSpan) const {
+  void ForInReach(const Group& g, const Vec2& p, double reach, Fn&& fn) const {
+    const double r = reach * (1.0 + 1e-6) + 1e-9, cell = 1.0 / grid_;
+    const int* start = g.cell_start.data();
+    const int x0 = CellIndex(p.x - r), x1 = CellIndex(p.x + r);
+    for (int x = x0; x <= x1; ++x) {
+      // The smallest |dx| from p to column x (zero in p's own column), a hair under the exact.
+      const double left = x == 0 ? -1e300 : x * cell;
+      const double right = x == grid_ - 1 ? 1e300 : (x + 1) * cell;
+      const double dx = std::max(0.0, std::max(left - p.x, p.x - right) - 1e-9);
+      if (dx > r) continue;
+      const double dy = std::sqrt(r * r - dx * dx);
+      const int end = start[x * grid_ + CellIndex(p.y + dy) + 1];
+      for (int k = start[x * grid_ + CellIndex(p.y - dy)]; k < end; ++k) fn(k);
+    }
+  }
+
+  // Calls fn(j) for every item of `g` within `span` cells of p's cell (contacts, far shorter
+  // than the sensing reach).  The cells of one grid column are consecutive buckets, so each
+  // column is one contiguous run of items.
+  template <typename Fn>
+  void ForNear(const Group& g, const Vec2& p, Fn&& fn, int span) const {
     const int cx = CellIndex(p.x), cy = CellIndex(p.y);
     const int y0 = std::max(0, cy - span), y1 = std::min(grid_ - 1, cy + span);
     const int* items = g.items.data();
@@ -467,52 +732,11 @@ class WaterworldWorld {
     }
   }
 
-  // Prepares the per-ray nearest-object search for one object class of the given radius.
-  void BeginClass(double radius) {
-    std::fill(best_s_.begin(), best_s_.end(), -1.0);
-    // REF quirk: the ray's half-width is the sensing pursuer's radius and the range test ignores
-    // the object's size; fixed: both use the object's radius.
-    width_ = cfg_.ref_sensor_radius ? static_cast<double>(cfg_.radius) : radius;
-    limit_ = cfg_.ref_sensor_radius ? cfg_.sensor_range : cfg_.sensor_range + radius;
-  }
-
-  // Offers object j (position `pos`, velocity `vel`) to the rays of a pursuer at p moving at v:
-  // each ray keeps the sensed object with the smallest projection (lowest index on ties).
-  void SenseObject(const Vec2& p, const Vec2& v, const Vec2& pos, const Vec2& vel, int j) {
-    const int k_rays = cfg_.n_sensors;
-    const double w = width_, limit = limit_, reach = limit + w;
-    const double dx = pos.x - p.x, dy = pos.y - p.y;
-    const double d2 = dx * dx + dy * dy;
-    if (d2 > reach * reach * (1.0 + 1e-9)) return;
-    int k0 = 0, k1 = k_rays - 1;  // candidate rays, inclusive: all of them when very close
-    if (d2 > w * w * (1.0 + 1e-6)) {
-      const double rays_per_radian = k_rays / (2.0 * kPi);
-      const double theta = RoughAtan2(dy, dx);  // in [-pi, pi], so k0 >= -k_rays
-      const double half = HalfAngleBound(w, d2) + kAngleSlack;
-      // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
-      k0 = CeilInt((theta - half) * rays_per_radian);
-      k1 = FloorInt((theta + half) * rays_per_radian);
-      if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
-    }
-    for (int kk = k0; kk <= k1; ++kk) {
-      const int k = kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk);
-      const double s = rays_[k].x * dx + rays_[k].y * dy;
-      if (s < 0.0 || s > limit || d2 - s * s > w * w) continue;
-      if (best_s_[k] >= 0.0 && (s > best_s_[k] || (s == best_s_[k] && j > best_index_[k])))
-        continue;
-      best_s_[k] = s;
-      best_index_[k] = j;
-      best_speed_[k] = rays_[k].x * (vel.x - v.x) + rays_[k].y * (vel.y - v.y);
-    }
-  }
-
-  // Writes the distance (and speed) features of the current class into one row.
+  // Writes the distance (and speed) features of one class into a row: 0 where no object is
+  // seen (unseen rays hold kUnseen and speed 0).
   void WriteClass(float* dist, float* speed) const {
-    for (int k = 0; k < cfg_.n_sensors; ++k) {
-      const bool seen = best_s_[k] >= 0.0;
-      dist[k] = seen ? static_cast<float>(best_s_[k]) : 0.0f;
-      if (speed) speed[k] = seen ? static_cast<float>(best_speed_[k]) : 0.0f;
-    }
+    ToFloat(best_s_.data(), dist, cfg_.n_sensors, /*zero_unseen=*/true);
+    if (speed) ToFloat(best_speed_.data(), speed, cfg_.n_sensors, /*zero_unseen=*/false);
   }
 
   // Sensing (spec 2.3): per pursuer the obstacle, food, poison and other-pursuer channels, then
@@ -524,16 +748,43 @@ class WaterworldWorld {
       float* out = rows + static_cast<size_t>(i) * dim;
       const Vec2& p = pursuers_.pos[i];
       const Vec2& v = pursuers_.vel[i];
-      BeginClass(cfg_.obstacle_radius);
-      SenseObject(p, v, obstacle_, Vec2{}, 0);
+      auto search = [&](int c) {
+        return RaySearch(sense_[c], rays_, k, best_s_.data(), best_index_.data(),
+                         best_speed_.data());
+      };
+      const double odx = obstacle_.x - p.x, ody = obstacle_.y - p.y;
+      RaySearch obstacle = search(kObstacle);
+      obstacle.Offer(Candidate{odx, ody, odx * odx + ody * ody, 0.0 - v.x, 0.0 - v.y, 0});
+      obstacle.Finish();
       WriteClass(out, nullptr);  // the obstacle has no speed feature
       float* slot = out + k;
-      for (const Group* g : {&food_, &poison_, &pursuers_}) {
-        BeginClass(g->radius);
-        const int self = g == &pursuers_ ? i : -1;
-        ForNear(*g, p, [&](int j) {
-          if (j != self) SenseObject(p, v, g->pos[j], g->vel[j], j);
+      for (const int c : {kFood, kPoison, kPursuers}) {
+        const Group& g = c == kFood ? food_ : (c == kPoison ? poison_ : pursuers_);
+        const int self = c == kPursuers ? i : -1;
+        RaySearch rays = search(c);
+        // Sort the nearby objects' bucket slots into far and near lists without branching on
+        // each, then offer each list in turn.
+        int* far = far_.data();
+        int* near = near_.data();
+        int n_far = 0, n_near = 0;
+        ForInReach(g, p, sense_[c].reach, [&](int slot_k) {
+          const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
+          const double d2 = dx * dx + dy * dy;
+          const bool keep = (g.items[slot_k] != self) & rays.InReach(d2);
+          const bool is_far = rays.Far(d2);
+          far[n_far] = slot_k;
+          near[n_near] = slot_k;
+          n_far += keep & is_far;
+          n_near += keep & !is_far;
         });
+        auto candidate = [&](int slot_k) {
+          const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
+          const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
+          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, g.items[slot_k]};
+        };
+        for (int q = 0; q < n_far; ++q) rays.OfferFar(candidate(far[q]));
+        for (int q = 0; q < n_near; ++q) rays.OfferNear(candidate(near[q]));
+        rays.Finish();
         WriteClass(slot, speed ? slot + k : nullptr);
         slot += speed ? 2 * k : k;
       }
@@ -547,14 +798,15 @@ class WaterworldWorld {
   Rng rng_;
   Vec2 obstacle_;
   Group pursuers_, food_, poison_;
-  std::vector<Vec2> rays_;
+  RayFan rays_;
   int grid_ = 1;
   int contact_span_ = 1;
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
   std::vector<int> best_index_;
-  double width_ = 0.0, limit_ = 0.0;  // ray half-width and range of the class being sensed
+  std::vector<int> far_, near_;  // bucket slots, per class and pursuer, one spare
+  SenseClass sense_[4];  // indexed by kObstacle, kFood, kPoison, kPursuers
   std::vector<double> local_, control_;
   std::vector<uint8_t> touch_food_, touch_poison_, ate_, poisoned_;
   std::vector<int> food_touches_, poison_touches_;

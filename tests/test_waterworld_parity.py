@@ -60,18 +60,27 @@ CASES = {
         local_ratio=0.0,
         evader_speed=0.03,
     ),
+    # Enough objects in range that the kernel's far/near candidate split, its paired two-ray
+    # test and its disc-clipped grid walk all run (shorter: the reference is slow here).
+    "crowded": dict(n_pursuers=16, n_evaders=40, n_poison=40, n_coop=2, evader_speed=0.02),
+    # Wide ray spacing: almost every object takes the two-ray path.
+    "few-sensors": dict(n_pursuers=6, n_evaders=12, n_poison=12, n_coop=1, n_sensors=4),
 }
+# (steps, max_cycles) where a case differs from the default 600 steps of 150-step episodes.
+RUNS = {"crowded": (110, 50)}
 
 
 def test_case_names_are_stable() -> None:
-    assert len(CASES) == 5  # the parity seeds below derive from these names
+    assert len(CASES) == 7  # the parity seeds below derive from these names
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
 def test_lockstep_parity(name: str) -> None:
-    steps = 600
+    steps, max_cycles = RUNS.get(name, (600, 150))
     rng = np.random.default_rng(zlib.crc32(name.encode()))
-    with mf.make("waterworld", num_envs=NUM_ENVS, seed=SEED, max_cycles=150, **CASES[name]) as env:
+    with mf.make(
+        "waterworld", num_envs=NUM_ENVS, seed=SEED, max_cycles=max_cycles, **CASES[name]
+    ) as env:
         config = dataclasses.asdict(env.config)
         obs, _ = env.reset(seed=SEED)
         refs = [ReferenceWaterworld(config, SEED, e) for e in range(NUM_ENVS)]
