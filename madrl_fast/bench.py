@@ -7,6 +7,8 @@ Speed targets are shown by this script, never asserted by timed tests.  Usage::
     python -m madrl_fast.bench pursuit --large --memory     # + paper's large task, RSS growth
     python -m madrl_fast.bench pursuit --quick --json out.json   # CI-sized run, results as JSON
     python -m madrl_fast.bench waterworld --vs-pettingzoo --pz-waterworld-path DIR
+    python -m madrl_fast.bench multiant                     # + env vs bare mujoco.batch.Batch
+                                                            #   and a per-env MjData loop
     python -m madrl_fast.bench multiwalker --vs-pettingzoo  # + multiwalker_v9, kernel profile
 
 Measurements (all actions are pre-drawn before timing; warm-up steps are not timed):
@@ -125,6 +127,8 @@ class Task:
     large_target: float | None = None
     kernel_profile: Callable[..., dict[str, Any]] | None = None
     """``(task, preset, config, num_envs, seconds, seed) -> dict``: the kernel's own timers."""
+    physics_comparison: Callable[[argparse.Namespace], dict[str, Any]] | None = None
+    """``(args) -> dict``: the env against its bare physics engine and a per-env loop (prints)."""
 
 
 def _make(env_id: str) -> Callable[..., Any]:
@@ -258,6 +262,13 @@ TASKS: dict[str, Task] = {
         large_config=dict(n_walkers=10),
         pettingzoo=_multiwalker_pettingzoo,
         kernel_profile=_multiwalker_profile,
+    ),
+    "multiant": Task(
+        make=_make("multiant"),
+        default_config=dict(n_legs=4),
+        presets=("paper",),
+        large_config=dict(n_legs=10),
+        physics_comparison=lambda args: _multiant_vs_mujoco(args),
     ),
 }
 
@@ -736,6 +747,10 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
     if task.kernel_profile is not None:
         results["kernel_profile"] = _kernel_profile(args, task)
 
+    # 3c. The env against bare batched physics and a per-env loop of the same model.
+    if task.physics_comparison is not None:
+        results["physics_comparison"] = task.physics_comparison(args)
+
     # 4. Memory stays flat.
     if args.memory:
         threads = max(args.num_threads)
@@ -826,6 +841,25 @@ def _vs_pettingzoo(
     if task.pettingzoo_external is not None:
         out["note"] = task.pettingzoo_external.note
     return out
+
+
+def _multiant_vs_mujoco(args: argparse.Namespace) -> dict[str, Any]:
+    """Multi-Ant against bare ``mujoco.batch.Batch`` stepping and a per-env ``MjData`` loop
+    (see :mod:`madrl_fast.bench_multiant`), for the sweep's num_envs >= 64 (64 if none)."""
+    from madrl_fast import bench_multiant
+
+    sizes = [n for n in args.num_envs if n >= 64] or [64]
+    _print(f"Multi-Ant vs bare mujoco.batch.Batch and a per-env MjData loop, {sizes} envs ...")
+    rows = bench_multiant.measure(
+        TASKS["multiant"].default_config,
+        sizes,
+        args.num_threads,
+        args.seconds,
+        min(args.warmup, 5),
+        args.seed,
+    )
+    _print(*("  " + line for line in bench_multiant.table(rows)), "")
+    return {"rows": rows, **bench_multiant.summary(rows)}
 
 
 def _kernel_profile(args: argparse.Namespace, task: Task) -> dict[str, Any]:

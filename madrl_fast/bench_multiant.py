@@ -1,0 +1,211 @@
+"""Multi-Ant's extra benchmark measurements, run by ``python -m madrl_fast.bench multiant``.
+
+For each ``num_envs >= 64`` of the sweep (64 if none) and each thread count, three timings of
+the same model, the same random actions and the same ``frame_skip`` substeps plus forward pass:
+
+* ``env``: :class:`~madrl_fast.envs.multiant.MultiAntEnv` (validation, physics, observations,
+  noise, reward, termination, autoreset);
+* ``bare``: ``mujoco.batch.Batch`` alone: write ``ctrl``, ``step`` — the physics floor; the env's
+  overhead is ``1 − t_bare / t_env`` of its step time (target < 20 %);
+* ``loop``: what a Gymnasium-style wrapper does, one ``MjData`` per env stepped in a Python loop
+  with ``mj_step`` + ``mj_forward`` and per-env numpy for observation, reward and reset (a
+  generous version: one gather per env rather than a concatenation per leg).  It runs on one
+  thread whatever the thread count; the target is env >= 5x its agent-steps/s.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from typing import Any
+
+import numpy as np
+
+import madrl_fast
+from madrl_fast.envs.mujoco_gl import mujoco
+from madrl_fast.envs.multiant import FORWARD_STAGE, OBS_DIM, observation_tables
+
+OVERHEAD_TARGET = 0.20
+LOOP_RATIO_TARGET = 5.0
+
+
+def _timed(step, seconds: float, warmup: int) -> tuple[int, float]:
+    """Calls ``step()`` ``warmup`` times untimed, then for at least ``seconds``."""
+    for _ in range(warmup):
+        step()
+    steps, t0 = 0, time.perf_counter()
+    while True:
+        step()
+        steps += 1
+        elapsed = time.perf_counter() - t0
+        if elapsed >= seconds:
+            return steps, elapsed
+
+
+def _action_pool(num_envs: int, n_legs: int, seed: int, k: int = 16) -> list[np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return [rng.uniform(-1, 1, (num_envs, n_legs, 2)).astype(np.float32) for _ in range(k)]
+
+
+def time_env(config: dict, num_envs: int, threads: int, seconds: float, warmup: int, seed: int):
+    with madrl_fast.make(
+        "multiant", num_envs=num_envs, num_threads=threads, seed=seed, **config
+    ) as env:
+        actions = itertools.cycle(_action_pool(num_envs, env.num_agents, seed))
+        return _timed(lambda: env.step(next(actions)), seconds, warmup)
+
+
+def time_bare(model, cfg, num_envs: int, threads: int, seconds: float, warmup: int, seed: int):
+    batch = mujoco.batch.Batch(model, num_envs, threads)
+    batch.reset()
+    ctrl = batch.bind("ctrl")
+    actions = itertools.cycle(_action_pool(num_envs, cfg.n_legs, seed))
+
+    def step() -> None:
+        ctrl[:] = next(actions).reshape(num_envs, -1)
+        batch.step(nstep=cfg.frame_skip, stage=FORWARD_STAGE)
+
+    return _timed(step, seconds, warmup)
+
+
+class LoopMultiAnt:
+    """The per-env ``MjData`` loop: the same task, one simulation at a time."""
+
+    def __init__(self, model, tables, cfg, num_envs: int, seed: int) -> None:
+        self.model, self.cfg, self.torso = model, cfg, tables.torso_body
+        self.data = [mujoco.MjData(model) for _ in range(num_envs)]
+        self.rng = np.random.default_rng(seed)
+        self.index, self.std = observation_tables(tables, model.nq, model.nv, cfg)
+        self.obs = np.zeros((num_envs, cfg.n_legs, OBS_DIM), np.float32)
+        self.rewards = np.zeros((num_envs, cfg.n_legs), np.float32)
+        self.steps = np.zeros(num_envs, int)
+        for e in range(num_envs):
+            self._reset(e)
+
+    def _observe(self, e: int) -> None:
+        d = self.data[e]
+        src = np.concatenate([d.qpos, d.qvel, np.clip(d.cfrc_ext, -1, 1).ravel()])
+        self.obs[e] = src[self.index] + self.std * self.rng.standard_normal(self.index.shape)
+
+    def _reset(self, e: int) -> None:
+        m, d, cfg = self.model, self.data[e], self.cfg
+        mujoco.mj_resetData(m, d)
+        d.qpos[:] = m.qpos0 + self.rng.uniform(-cfg.reset_qpos_noise, cfg.reset_qpos_noise, m.nq)
+        d.qvel[:] = cfg.reset_qvel_noise * self.rng.standard_normal(m.nv)
+        mujoco.mj_forward(m, d)
+        self.steps[e] = 0
+        self._observe(e)
+
+    def step(self, actions: np.ndarray) -> None:
+        m, cfg = self.model, self.cfg
+        for e, d in enumerate(self.data):
+            a = actions[e]
+            x_before = d.subtree_com[self.torso, 0]
+            d.ctrl[:] = a.ravel()
+            mujoco.mj_step(m, d, nstep=cfg.frame_skip)
+            mujoco.mj_forward(m, d)
+            wrenches = np.clip(d.cfrc_ext, -1, 1)
+            self.rewards[e] = (
+                (d.subtree_com[self.torso, 0] - x_before) / cfg.dt
+                - cfg.ctrl_cost * float(np.square(a).sum())
+                - cfg.contact_cost * float(np.square(wrenches).sum())
+                + cfg.survive_reward
+            )
+            self.steps[e] += 1
+            z = d.qpos[2]
+            healthy = np.isfinite(d.qpos).all() and cfg.healthy_z_min <= z <= cfg.healthy_z_max
+            if not healthy or self.steps[e] >= cfg.max_cycles:
+                self._reset(e)
+            else:
+                self._observe(e)
+
+
+def time_loop(model, tables, cfg, num_envs: int, seconds: float, warmup: int, seed: int):
+    loop = LoopMultiAnt(model, tables, cfg, num_envs, seed)
+    actions = itertools.cycle(_action_pool(num_envs, cfg.n_legs, seed))
+    return _timed(lambda: loop.step(next(actions)), seconds, warmup)
+
+
+def measure(
+    config: dict[str, Any],
+    num_envs_list: list[int],
+    threads_list: list[int],
+    seconds: float,
+    warmup: int,
+    seed: int,
+) -> list[dict[str, Any]]:
+    """The env / bare batch / per-env loop table, one row per (num_envs, num_threads)."""
+    with madrl_fast.make("multiant", seed=seed, **config) as probe:
+        model, tables, cfg = probe.model, probe.tables, probe.config
+    rows = []
+    for n in num_envs_list:
+        steps, loop_s = time_loop(model, tables, cfg, n, seconds, warmup, seed)
+        loop_rate = steps * n * cfg.n_legs / loop_s
+        for t in threads_list:
+            env_steps, env_s = time_env(config, n, t, seconds, warmup, seed)
+            bare_steps, bare_s = time_bare(model, cfg, n, t, seconds, warmup, seed)
+            env_ms, bare_ms = env_s / env_steps * 1e3, bare_s / bare_steps * 1e3
+            env_rate = env_steps * n * cfg.n_legs / env_s
+            rows.append(
+                {
+                    "num_envs": n,
+                    "num_threads": t,
+                    "env_ms_per_step": env_ms,
+                    "bare_ms_per_step": bare_ms,
+                    "loop_ms_per_step": loop_s / steps * 1e3,
+                    "env_agent_steps_per_s": env_rate,
+                    "bare_agent_steps_per_s": bare_steps * n * cfg.n_legs / bare_s,
+                    "loop_agent_steps_per_s": loop_rate,
+                    "overhead": 1.0 - bare_ms / env_ms,
+                    "vs_loop": env_rate / loop_rate,
+                }
+            )
+    return rows
+
+
+def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Targets: worst overhead at num_envs >= 64; env/loop at one thread (the loop's own thread
+    count) and at the best thread count."""
+    one = [r["vs_loop"] for r in rows if r["num_threads"] == 1]
+    out = {
+        "worst_overhead": max(r["overhead"] for r in rows),
+        "vs_loop_1_thread": min(one) if one else None,
+        "vs_loop_best": max(r["vs_loop"] for r in rows),
+    }
+    out["overhead_target_met"] = out["worst_overhead"] < OVERHEAD_TARGET
+    out["vs_loop_target_met_1_thread"] = one != [] and min(one) >= LOOP_RATIO_TARGET
+    out["vs_loop_target_met_best"] = out["vs_loop_best"] >= LOOP_RATIO_TARGET
+    return out
+
+
+def table(rows: list[dict[str, Any]]) -> list[str]:
+    head = (
+        f"{'num_envs':>9} {'threads':>7} {'env ms':>9} {'bare ms':>9} {'loop ms':>9} "
+        f"{'overhead':>9} {'env/loop':>9}"
+    )
+    lines = [head]
+    for r in rows:
+        lines.append(
+            f"{r['num_envs']:>9} {r['num_threads']:>7} {r['env_ms_per_step']:>9.3f} "
+            f"{r['bare_ms_per_step']:>9.3f} {r['loop_ms_per_step']:>9.3f} "
+            f"{100 * r['overhead']:>8.1f}% {r['vs_loop']:>8.2f}x"
+        )
+    s = summary(rows)
+
+    def met(ok: bool) -> str:
+        return "met" if ok else "NOT met"
+
+    lines.append(
+        f"env overhead over bare physics (worst): {100 * s['worst_overhead']:.1f}% "
+        f"(target < {100 * OVERHEAD_TARGET:.0f}%: {met(s['overhead_target_met'])})"
+    )
+    if s["vs_loop_1_thread"] is not None:
+        lines.append(
+            f"env / per-env loop at 1 thread (worst): {s['vs_loop_1_thread']:.2f}x "
+            f"(target >= {LOOP_RATIO_TARGET:g}x: {met(s['vs_loop_target_met_1_thread'])})"
+        )
+    lines.append(
+        f"env on threads / per-env loop (best): {s['vs_loop_best']:.2f}x "
+        f"(target >= {LOOP_RATIO_TARGET:g}x: {met(s['vs_loop_target_met_best'])})"
+    )
+    return lines
