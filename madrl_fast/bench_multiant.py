@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 import madrl_fast
-from madrl_fast.envs.mujoco_gl import mujoco
+from madrl_fast.envs.mujoco_gl import Batch, mujoco
 from madrl_fast.envs.multiant import FORWARD_STAGE, OBS_DIM, observation_tables
 
 OVERHEAD_TARGET = 0.20
@@ -56,7 +56,7 @@ def time_env(config: dict, num_envs: int, threads: int, seconds: float, warmup: 
 
 
 def time_bare(model, cfg, num_envs: int, threads: int, seconds: float, warmup: int, seed: int):
-    batch = mujoco.batch.Batch(model, num_envs, threads)
+    batch = Batch(model, num_envs, threads)
     batch.reset()
     ctrl = batch.bind("ctrl")
     actions = itertools.cycle(_action_pool(num_envs, cfg.n_legs, seed))

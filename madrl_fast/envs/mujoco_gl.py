@@ -35,6 +35,10 @@ def choose_backend() -> str | None:
 choose_backend()
 
 import mujoco  # noqa: E402  (after MUJOCO_GL is set)
-import mujoco.batch  # noqa: E402
 
-__all__ = ["INSTALL_HINT", "choose_backend", "mujoco"]
+try:  # many simulations of one model on a thread pool: mujoco.batch in 4.0, mujoco.Batch later
+    from mujoco.batch import Batch
+except ImportError:  # pragma: no cover - depends on the installed release
+    Batch = mujoco.Batch
+
+__all__ = ["INSTALL_HINT", "Batch", "choose_backend", "mujoco"]

@@ -70,7 +70,7 @@ from madrl_fast.envs.base import (
     check_runtime,
 )
 from madrl_fast.envs.counter_rng import CounterRng
-from madrl_fast.envs.mujoco_gl import mujoco
+from madrl_fast.envs.mujoco_gl import Batch, mujoco
 from madrl_fast.envs.multiant_model import (
     MAX_LEGS,
     MIN_LEGS,
@@ -219,7 +219,7 @@ class MultiAntEnv(VecEnv):
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_legs, num_threads
         self.model, self.tables = compile_ant(cfg.n_legs, cfg.leg_length)
-        self.batch = mujoco.batch.Batch(self.model, num_envs, num_threads)
+        self.batch = Batch(self.model, num_envs, num_threads)
         self.obs_shape = (OBS_DIM,)
         self.single_observation_space = gym.spaces.Box(
             -OBS_BOUND, OBS_BOUND, self.obs_shape, np.float32
