@@ -1,7 +1,8 @@
 """Multi-Ant's extra benchmark measurements, run by ``python -m madrl_fast.bench multiant``.
 
 For each ``num_envs >= 64`` of the sweep (64 if none) and each thread count, three timings of
-the same model, the same random actions and the same ``frame_skip`` substeps plus forward pass:
+the same model, the same random actions and the same ``frame_skip`` substeps plus forward pass
+(each the best of three rounds, interleaved, so that a shared machine's load hits all alike):
 
 * ``env``: :class:`~madrl_fast.envs.multiant.MultiAntEnv` (validation, physics, observations,
   noise, reward, termination, autoreset);
@@ -47,15 +48,13 @@ def _action_pool(num_envs: int, n_legs: int, seed: int, k: int = 16) -> list[np.
     return [rng.uniform(-1, 1, (num_envs, n_legs, 2)).astype(np.float32) for _ in range(k)]
 
 
-def time_env(config: dict, num_envs: int, threads: int, seconds: float, warmup: int, seed: int):
-    with madrl_fast.make(
-        "multiant", num_envs=num_envs, num_threads=threads, seed=seed, **config
-    ) as env:
-        actions = itertools.cycle(_action_pool(num_envs, env.num_agents, seed))
-        return _timed(lambda: env.step(next(actions)), seconds, warmup)
+def _make_env_step(config: dict, num_envs: int, threads: int, seed: int):
+    env = madrl_fast.make("multiant", num_envs=num_envs, num_threads=threads, seed=seed, **config)
+    actions = itertools.cycle(_action_pool(num_envs, env.num_agents, seed))
+    return env, lambda: env.step(next(actions))
 
 
-def time_bare(model, cfg, num_envs: int, threads: int, seconds: float, warmup: int, seed: int):
+def _make_bare_step(model, cfg, num_envs: int, threads: int, seed: int):
     batch = Batch(model, num_envs, threads)
     batch.reset()
     ctrl = batch.bind("ctrl")
@@ -65,7 +64,7 @@ def time_bare(model, cfg, num_envs: int, threads: int, seconds: float, warmup: i
         ctrl[:] = next(actions).reshape(num_envs, -1)
         batch.step(nstep=cfg.frame_skip, stage=FORWARD_STAGE)
 
-    return _timed(step, seconds, warmup)
+    return batch, step
 
 
 class LoopMultiAnt:
@@ -120,10 +119,16 @@ class LoopMultiAnt:
                 self._observe(e)
 
 
-def time_loop(model, tables, cfg, num_envs: int, seconds: float, warmup: int, seed: int):
-    loop = LoopMultiAnt(model, tables, cfg, num_envs, seed)
-    actions = itertools.cycle(_action_pool(num_envs, cfg.n_legs, seed))
-    return _timed(lambda: loop.step(next(actions)), seconds, warmup)
+def _best_ms(steppers: dict, seconds: float, warmup: int, rounds: int) -> dict[str, float]:
+    """ms per call of each stepper: the best of ``rounds`` interleaved timings.  On a shared
+    machine the load changes from second to second; interleaving exposes every stepper to the
+    same load, and the best round is the one least disturbed by it."""
+    best = dict.fromkeys(steppers, float("inf"))
+    for k in range(rounds):
+        for name, step in steppers.items():
+            steps, elapsed = _timed(step, seconds / rounds, warmup if k == 0 else 1)
+            best[name] = min(best[name], elapsed / steps * 1e3)
+    return best
 
 
 def measure(
@@ -133,31 +138,37 @@ def measure(
     seconds: float,
     warmup: int,
     seed: int,
+    rounds: int = 3,
 ) -> list[dict[str, Any]]:
     """The env / bare batch / per-env loop table, one row per (num_envs, num_threads)."""
     with madrl_fast.make("multiant", seed=seed, **config) as probe:
         model, tables, cfg = probe.model, probe.tables, probe.config
     rows = []
     for n in num_envs_list:
-        steps, loop_s = time_loop(model, tables, cfg, n, seconds, warmup, seed)
-        loop_rate = steps * n * cfg.n_legs / loop_s
+        loop = LoopMultiAnt(model, tables, cfg, n, seed)
+        loop_actions = itertools.cycle(_action_pool(n, cfg.n_legs, seed))
+        per_agent_step = 1e3 / (n * cfg.n_legs)  # ms per step -> agent-steps/s
         for t in threads_list:
-            env_steps, env_s = time_env(config, n, t, seconds, warmup, seed)
-            bare_steps, bare_s = time_bare(model, cfg, n, t, seconds, warmup, seed)
-            env_ms, bare_ms = env_s / env_steps * 1e3, bare_s / bare_steps * 1e3
-            env_rate = env_steps * n * cfg.n_legs / env_s
+            env, env_step = _make_env_step(config, n, t, seed)
+            _, bare_step = _make_bare_step(model, cfg, n, t, seed)
+            steppers = {"env": env_step, "bare": bare_step}
+            if t == threads_list[0]:  # the loop is one thread whatever t is: timed once
+                steppers["loop"] = lambda loop=loop, acts=loop_actions: loop.step(next(acts))
+            ms = _best_ms(steppers, seconds, warmup, rounds)
+            env.close()
+            loop_ms = ms.get("loop", rows[-1]["loop_ms_per_step"] if rows else None)
             rows.append(
                 {
                     "num_envs": n,
                     "num_threads": t,
-                    "env_ms_per_step": env_ms,
-                    "bare_ms_per_step": bare_ms,
-                    "loop_ms_per_step": loop_s / steps * 1e3,
-                    "env_agent_steps_per_s": env_rate,
-                    "bare_agent_steps_per_s": bare_steps * n * cfg.n_legs / bare_s,
-                    "loop_agent_steps_per_s": loop_rate,
-                    "overhead": 1.0 - bare_ms / env_ms,
-                    "vs_loop": env_rate / loop_rate,
+                    "env_ms_per_step": ms["env"],
+                    "bare_ms_per_step": ms["bare"],
+                    "loop_ms_per_step": loop_ms,
+                    "env_agent_steps_per_s": per_agent_step / ms["env"] * 1e3,
+                    "bare_agent_steps_per_s": per_agent_step / ms["bare"] * 1e3,
+                    "loop_agent_steps_per_s": per_agent_step / loop_ms * 1e3,
+                    "overhead": 1.0 - ms["bare"] / ms["env"],
+                    "vs_loop": loop_ms / ms["env"],
                 }
             )
     return rows
