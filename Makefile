@@ -3,6 +3,7 @@ PYTHON ?= python3
 DEB_PACKAGES := g++ libbox2d-dev libeigen3-dev
 # The tests that drive the kernels (the learner tests run torch, which is not built for ASan).
 ENV_TESTS = tests/test_native_abi.py tests/test_pursuit_*.py tests/test_waterworld_*.py \
+	tests/test_multiwalker_*.py \
 	tests/test_pettingzoo_*.py tests/test_heuristics.py
 # libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
 SAN_PRELOAD = $(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)
@@ -23,10 +24,16 @@ test: all
 bench: all
 	$(PYTHON) -m madrl_fast.bench pursuit --vs-pettingzoo
 
-# ASan + UBSan build of the kernels, then the env tests under it (Python itself is not
-# instrumented, so the sanitizer runtime is preloaded and leak checks are left off).
+# ASan + UBSan: first the native driver with leak checks on, then an instrumented build of the
+# kernels and the env tests under it (Python itself is not instrumented, so the sanitizer runtime
+# is preloaded and leak checks are left off there).
 # The normal build is restored whatever the outcome.
 sanitize: clean
+	mkdir -p build
+	g++ -std=c++17 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=undefined -pthread \
+	  -Icsrc tests/native/tsan_kernels.cpp csrc/pursuit.cpp csrc/waterworld.cpp \
+	  csrc/walker_world.cpp csrc/walker_box2d.cpp csrc/common.cpp -lbox2d -o build/asan_kernels
+	ASAN_OPTIONS=detect_leaks=1 build/asan_kernels
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
 	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
@@ -37,7 +44,8 @@ sanitize: clean
 tsan:
 	mkdir -p build
 	g++ -std=c++17 -O1 -g -fsanitize=thread -pthread -Icsrc tests/native/tsan_kernels.cpp \
-	  csrc/pursuit.cpp csrc/waterworld.cpp csrc/common.cpp -o build/tsan_kernels
+	  csrc/pursuit.cpp csrc/waterworld.cpp csrc/walker_world.cpp csrc/walker_box2d.cpp \
+	  csrc/common.cpp -lbox2d -o build/tsan_kernels
 	TSAN_OPTIONS=halt_on_error=1 build/tsan_kernels
 
 clean:

@@ -447,9 +447,22 @@ def test_invalid_actions_and_use_after_close() -> None:
     for call in (env.render, env.get_state):
         with pytest.raises(IndexError, match="index"):
             call(2)
-    env.step(np.full((2, 2, 4), 7.0))  # out of the box acts like the bound; still usable
+    env.step(np.zeros((2, 2, 4), np.int64))  # integers are real; still usable after rejections
     env.close()
     env.close()
     for call in (lambda: env.step(zeros(env)), env.reset, env.render, env.get_state, env.profile):
         with pytest.raises(ClosedEnvError, match="closed"):
             call()
+
+
+def test_out_of_box_actions_act_like_the_bound() -> None:
+    with mf.make("multiwalker") as big, mf.make("multiwalker") as bound:
+        big.reset(seed=1)
+        bound.reset(seed=1)
+        rng = np.random.default_rng(0)
+        for _ in range(30):
+            acts = rng.uniform(-1, 1, (1, 2, 4)) * rng.choice([1.0, 5.0], (1, 2, 4))
+            o1, r1, *_ = big.step(acts)
+            o2, r2, *_ = bound.step(np.clip(acts, -1, 1))
+            np.testing.assert_array_equal(o1, o2)
+            np.testing.assert_array_equal(r1, r2)

@@ -141,7 +141,9 @@ class MultiwalkerConfig:
 
     @property
     def obs_dim(self) -> int:
-        return BASE_OBS + (int(self.include_id) and (ONE_HOT if self.one_hot else 1))
+        if not self.include_id:
+            return BASE_OBS
+        return BASE_OBS + (ONE_HOT if self.one_hot else 1)
 
     @property
     def resolved_terrain_length(self) -> int:

@@ -1,6 +1,9 @@
-// ThreadSanitizer driver (`make tsan`): steps 2-thread Pursuit and Waterworld handles through
-// thousands of steps and autoresets so that any data race in the pool or a kernel is reported.
+// ThreadSanitizer driver (`make tsan`): steps 2-thread Pursuit, Waterworld and Multi-Walker
+// handles through thousands of steps and autoresets so that any data race in the pool or a
+// kernel is reported.  `make sanitize` also runs it under ASan with leak checking (Multi-Walker
+// rebuilds its Box2D worlds at every autoreset).
 #include <cstdio>
+#include <limits>
 #include <vector>
 #include "madrl.h"
 // Waterworld the same way: 2 threads, autoresets every 40 steps.
@@ -30,8 +33,43 @@ static int RunWaterworld() {
   return 0;
 }
 
+// Multi-Walker: 2 threads over 5 Box2D worlds, falls and max_cycles rebuild worlds often.
+static int RunMultiwalker() {
+  MadrlMultiwalkerConfig c{};
+  c.num_envs = 5; c.num_threads = 2; c.seed = 4; c.n_walkers = 3; c.terrain_length = 200;
+  c.max_cycles = 60; c.position_noise = 1e-3f; c.angle_noise = 1e-3f; c.forward_reward = 1;
+  c.fall_reward = -10; c.drop_reward = -100; c.local_ratio = 0; c.terminate_on_fall = 1;
+  c.remove_on_fall = 1; c.per_walker_collision_groups = 1; c.failure_penalty_on_fall = 1;
+  c.repeat_fall_penalty = 1; c.identical_push = 1; c.profile = 1;
+  MadrlMultiwalker* env = nullptr;
+  if (madrl_multiwalker_create(&c, &env)) { std::puts(madrl_last_error()); return 1; }
+  const int N = 5 * 3; const int D = 31;
+  std::vector<float> obs(N * D), fobs(N * D), rew(N), epr(N), epl(N), epg(5), act(4 * N);
+  std::vector<uint8_t> te(5), tr(5);
+  std::vector<int32_t> falls(5), len(5), efalls(5), drop(5), fin(5);
+  MadrlMultiwalkerStepOut out{obs.data(), fobs.data(), rew.data(), te.data(), tr.data(),
+                              falls.data(), epr.data(), epl.data(), epg.data(), len.data(),
+                              efalls.data(), drop.data(), fin.data()};
+  madrl_multiwalker_reset(env, 1, 3, obs.data());
+  int ended = 0;
+  for (int t = 0; t < 600; ++t) {
+    for (int r = 0; r < 4 * N; ++r) act[r] = ((r * 13 + t * 7) % 21 - 10) / 10.0f;
+    if (madrl_multiwalker_step(env, act.data(), &out)) { std::puts(madrl_last_error()); return 1; }
+    for (int e = 0; e < 5; ++e) ended += te[e] || tr[e];
+  }
+  MadrlMultiwalkerProfile prof{};
+  madrl_multiwalker_profile(env, 1, &prof);
+  std::printf("multiwalker: %d episodes ended, %lld env steps profiled\n", ended,
+              static_cast<long long>(prof.env_steps));
+  act[3] = std::numeric_limits<float>::quiet_NaN();  // refused with a status
+  const int st = madrl_multiwalker_step(env, act.data(), &out);
+  madrl_multiwalker_destroy(env);
+  return (ended > 5 && st == MADRL_ERR_ARG) ? 0 : 1;
+}
+
 int main() {
   if (RunWaterworld() != 0) return 1;
+  if (RunMultiwalker() != 0) return 1;
   MadrlPursuitConfig c{};
   c.num_envs = 37; c.num_threads = 2; c.seed = 1; c.x_size = 16; c.y_size = 16;
   c.n_pursuers = 8; c.n_evaders = 30; c.obs_range = 7; c.n_catch = 2; c.max_cycles = 50;
