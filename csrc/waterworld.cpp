@@ -252,8 +252,8 @@ class RaySearch {
         _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.dx)), _mm_mul_pd(ry, _mm_set1_pd(o.dy)));
     const __m128d perp2 = _mm_sub_pd(_mm_set1_pd(o.d2), _mm_mul_pd(s, s));
     const __m128d seen = _mm_and_pd(
-        _mm_and_pd(_mm_cmpge_pd(s, _mm_setzero_pd()), _mm_cmple_pd(s, _mm_set1_pd(c_.limit))),
-        _mm_cmple_pd(perp2, _mm_set1_pd(c_.w * c_.w)));
+        _mm_and_pd(_mm_cmpge_pd(s, _mm_setzero_pd()), _mm_cmple_pd(s, limit_)),
+        _mm_cmple_pd(perp2, w2_));
     const __m128d best = load(best_s_ + k);
     if (_mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best))) & kAll) {
       for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
@@ -286,6 +286,9 @@ class RaySearch {
   }
 
   const SenseClass c_;
+#if defined(__SSE2__)
+  const __m128d limit_ = _mm_set1_pd(c_.limit), w2_ = _mm_set1_pd(c_.w * c_.w);
+#endif
   const double* ray_x_;
   const double* ray_y_;
   const int k_rays_;
