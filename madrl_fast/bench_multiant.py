@@ -7,7 +7,9 @@ the same model, the same random actions and the same ``frame_skip`` substeps plu
 * ``env``: :class:`~madrl_fast.envs.multiant.MultiAntEnv` (validation, physics, observations,
   noise, reward, termination, autoreset);
 * ``bare``: ``mujoco.batch.Batch`` alone: write ``ctrl``, ``step`` — the physics floor; the env's
-  overhead is ``1 − t_bare / t_env`` of its step time (target < 20 %);
+  overhead is ``1 − t_bare / t_env`` of its step time (target < 20 %), and, immune to load
+  changes between the timings, ``1 −`` the share of ``env.step`` spent in its ``batch.step``
+  ("in-call");
 * ``loop``: what a Gymnasium-style wrapper does, one ``MjData`` per env stepped in a Python loop
   with ``mj_step`` + ``mj_forward`` and per-env numpy for observation, reward and reset (a
   generous version: one gather per env rather than a concatenation per leg).  It runs on one
@@ -49,9 +51,26 @@ def _action_pool(num_envs: int, n_legs: int, seed: int, k: int = 16) -> list[np.
 
 
 def _make_env_step(config: dict, num_envs: int, threads: int, seed: int):
+    """The env, a step function, and ``[seconds in env.step, seconds in its batch.step]``:
+    the second share is timed inside the same calls, so no load change between runs skews it."""
     env = madrl_fast.make("multiant", num_envs=num_envs, num_threads=threads, seed=seed, **config)
     actions = itertools.cycle(_action_pool(num_envs, env.num_agents, seed))
-    return env, lambda: env.step(next(actions))
+    clock = [0.0, 0.0]
+    physics = env.batch.step
+
+    def timed_physics(*args: Any, **kwargs: Any) -> None:
+        t0 = time.perf_counter()
+        physics(*args, **kwargs)
+        clock[1] += time.perf_counter() - t0
+
+    env.batch.step = timed_physics  # an instance attribute: shadows the method for this env
+
+    def step() -> None:
+        t0 = time.perf_counter()
+        env.step(next(actions))
+        clock[0] += time.perf_counter() - t0
+
+    return env, step, clock
 
 
 def _make_bare_step(model, cfg, num_envs: int, threads: int, seed: int):
@@ -149,7 +168,7 @@ def measure(
         loop_actions = itertools.cycle(_action_pool(n, cfg.n_legs, seed))
         per_agent_step = 1e3 / (n * cfg.n_legs)  # ms per step -> agent-steps/s
         for t in threads_list:
-            env, env_step = _make_env_step(config, n, t, seed)
+            env, env_step, clock = _make_env_step(config, n, t, seed)
             _, bare_step = _make_bare_step(model, cfg, n, t, seed)
             steppers = {"env": env_step, "bare": bare_step}
             if t == threads_list[0]:  # the loop is one thread whatever t is: timed once
@@ -168,6 +187,7 @@ def measure(
                     "bare_agent_steps_per_s": per_agent_step / ms["bare"] * 1e3,
                     "loop_agent_steps_per_s": per_agent_step / loop_ms * 1e3,
                     "overhead": 1.0 - ms["bare"] / ms["env"],
+                    "overhead_in_call": 1.0 - clock[1] / clock[0],
                     "vs_loop": loop_ms / ms["env"],
                 }
             )
@@ -180,10 +200,12 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     one = [r["vs_loop"] for r in rows if r["num_threads"] == 1]
     out = {
         "worst_overhead": max(r["overhead"] for r in rows),
+        "worst_overhead_in_call": max(r["overhead_in_call"] for r in rows),
         "vs_loop_1_thread": min(one) if one else None,
         "vs_loop_best": max(r["vs_loop"] for r in rows),
     }
     out["overhead_target_met"] = out["worst_overhead"] < OVERHEAD_TARGET
+    out["overhead_in_call_target_met"] = out["worst_overhead_in_call"] < OVERHEAD_TARGET
     out["vs_loop_target_met_1_thread"] = one != [] and min(one) >= LOOP_RATIO_TARGET
     out["vs_loop_target_met_best"] = out["vs_loop_best"] >= LOOP_RATIO_TARGET
     return out
@@ -192,14 +214,15 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def table(rows: list[dict[str, Any]]) -> list[str]:
     head = (
         f"{'num_envs':>9} {'threads':>7} {'env ms':>9} {'bare ms':>9} {'loop ms':>9} "
-        f"{'overhead':>9} {'env/loop':>9}"
+        f"{'overhead':>9} {'in-call':>8} {'env/loop':>9}"
     )
     lines = [head]
     for r in rows:
         lines.append(
             f"{r['num_envs']:>9} {r['num_threads']:>7} {r['env_ms_per_step']:>9.3f} "
             f"{r['bare_ms_per_step']:>9.3f} {r['loop_ms_per_step']:>9.3f} "
-            f"{100 * r['overhead']:>8.1f}% {r['vs_loop']:>8.2f}x"
+            f"{100 * r['overhead']:>8.1f}% {100 * r['overhead_in_call']:>7.1f}% "
+            f"{r['vs_loop']:>8.2f}x"
         )
     s = summary(rows)
 
@@ -208,7 +231,9 @@ def table(rows: list[dict[str, Any]]) -> list[str]:
 
     lines.append(
         f"env overhead over bare physics (worst): {100 * s['worst_overhead']:.1f}% "
-        f"(target < {100 * OVERHEAD_TARGET:.0f}%: {met(s['overhead_target_met'])})"
+        f"(target < {100 * OVERHEAD_TARGET:.0f}%: {met(s['overhead_target_met'])}); "
+        f"timed inside env.step: {100 * s['worst_overhead_in_call']:.1f}% "
+        f"({met(s['overhead_in_call_target_met'])})"
     )
     if s["vs_loop_1_thread"] is not None:
         lines.append(

@@ -30,6 +30,7 @@ def test_quick_multiant_bench_reports_the_physics_comparison() -> None:
             assert row[key] > 0, key
         assert row["overhead"] == 1 - row["bare_ms_per_step"] / row["env_ms_per_step"]
         assert row["vs_loop"] > 0
+        assert 0 < row["overhead_in_call"] < 1  # env.step does more than batch.step, not less
         # The loop is one thread whatever the row's thread count: one timing per num_envs.
         assert row["loop_agent_steps_per_s"] == comp["rows"][0]["loop_agent_steps_per_s"]
     assert comp["vs_loop_best"] == max(row["vs_loop"] for row in comp["rows"])
