@@ -79,6 +79,20 @@ def test_agents_spaces_and_episode_end():
     env.close()
 
 
+def test_state_is_base_observations_and_package_pose():
+    env = small()
+    assert env.state_space.shape == (3 * 24 + 3,)
+    obs, _ = env.reset(seed=2)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        obs, *_ = env.step(random_actions(env, rng))
+    state = env.state()
+    assert state.shape == (75,) and state.dtype == np.float32
+    np.testing.assert_array_equal(state[:72], np.concatenate([obs[a][:24] for a in AGENTS]))
+    np.testing.assert_allclose(state[72:], env.vec_env.get_state(0).package, rtol=1e-6)
+    env.close()
+
+
 def test_missing_agents_take_the_zero_action():
     a, b = small(), small()
     a.reset(seed=5)

@@ -359,6 +359,19 @@ class MultiwalkerEnv(VecEnv):
             setattr(s, name, getattr(s, name).astype(bool))
         return s
 
+    def state(self, index: int = 0) -> np.ndarray:
+        """Global state of env ``index`` as multiwalker_v9's ``state()``: each walker's 24 base
+        observation values, then the package's x, y and angle.  The walker part is that of the
+        latest observation (after an autoreset, the new episode's first), so call it between
+        steps rather than on an ended episode's final observation."""
+        s = self.get_state(index)
+        walkers = self._obs[index, :, :24].ravel()
+        return np.concatenate([walkers, s.package.astype(np.float32)]).astype(np.float32)
+
+    def state_space(self) -> gym.spaces.Box:
+        shape = (24 * self.num_agents + 3,)
+        return gym.spaces.Box(-np.inf, np.inf, shape, np.float32)
+
     def profile(self, clear: bool = False) -> MultiwalkerProfile:
         """The kernel's cumulative timers (needs ``profile=True``); ``clear`` zeroes them."""
         self._check_open()
