@@ -466,3 +466,28 @@ def test_out_of_box_actions_act_like_the_bound() -> None:
             o2, r2, *_ = bound.step(np.clip(acts, -1, 1))
             np.testing.assert_array_equal(o1, o2)
             np.testing.assert_array_equal(r1, r2)
+
+
+def test_ref_lidar_first_hit_never_reads_nearer_than_the_nearest_hit() -> None:
+    # The lidar does not act on the physics, so both envs follow the same trajectory; with
+    # MNT's filtering a ray often crosses a leg and the ground, and REF's first reported
+    # fixture is then not always the nearest.
+    kw = dict(preset="pettingzoo", num_envs=4)
+    with (
+        mf.make("multiwalker", **kw) as nearest,
+        mf.make("multiwalker", ref_lidar_first_hit=True, **kw) as first,
+    ):
+        nearest.reset(seed=0)
+        first.reset(seed=0)
+        rng = np.random.default_rng(0)
+        farther = 0
+        for _ in range(100):
+            acts = rng.uniform(-1, 1, (4, 3, 4))
+            o_near, r_near, *_ = nearest.step(acts)
+            o_first, r_first, *_ = first.step(acts)
+            np.testing.assert_array_equal(r_near, r_first)
+            lidar_near, lidar_first = o_near[..., 14:24], o_first[..., 14:24]
+            assert (lidar_near <= lidar_first).all()
+            np.testing.assert_array_equal(o_near[..., :14], o_first[..., :14])
+            farther += int((lidar_near < lidar_first).sum())
+        assert farther > 0
