@@ -214,3 +214,39 @@ class MLPValueBaseline:
         with torch.no_grad():
             v = self.net(x).squeeze(-1).cpu().numpy()  # (N,) standardised
         return (v * self.return_std + self.return_mean).astype(np.float32)
+
+
+class PerAgentBaselines:
+    """One baseline per agent (the concurrent scheme, spec 5.2) behind the single-baseline API.
+
+    Rows are agent-step rows in ``(T, E, A)`` order flattened (``rollout.flat``), so row ``i``
+    belongs to agent ``i % A``; each agent's baseline sees only its own rows.  (REF's runner
+    passed one shared baseline object to every agent, a quirk not reproduced here.)
+    """
+
+    def __init__(self, baselines: Sequence[LinearFeatureBaseline | MLPValueBaseline]) -> None:
+        if len(baselines) < 1:
+            raise ValueError("PerAgentBaselines needs at least one baseline")
+        self.baselines = list(baselines)
+
+    def _split(self, n: int) -> int:
+        agents = len(self.baselines)
+        if n % agents:
+            raise ValueError(f"{n} rows do not split evenly over {agents} agents")
+        return agents
+
+    def fit(self, obs: np.ndarray, t: np.ndarray, returns: np.ndarray) -> float:
+        """Fits agent j's baseline on rows ``j::A``; returns the mean of their MSEs."""
+        agents = self._split(len(obs))
+        errors = [
+            b.fit(obs[j::agents], t[j::agents], returns[j::agents])
+            for j, b in enumerate(self.baselines)
+        ]
+        return float(np.mean(errors))
+
+    def predict(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
+        agents = self._split(len(obs))
+        out = np.zeros(len(obs), np.float32)
+        for j, b in enumerate(self.baselines):
+            out[j::agents] = b.predict(obs[j::agents], t[j::agents])
+        return out

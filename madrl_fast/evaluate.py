@@ -42,6 +42,11 @@ MAX_EVAL_ENVS = 64
 class TorchPolicy:
     """Numpy batch interface to a torch policy: env-dtype actions, optionally their log-probs.
 
+    ``policy`` is a scheme policy (``madrl_fast.schemes``): ``obs[E, A, ...]`` -> a distribution
+    with batch shape ``(E, A)``.  A recurrent one keeps its hidden state and previous action per
+    agent here; ``reset(mask)`` (all envs for ``None``) makes the next step start an episode
+    (zero state, zero previous action), as the env's same-step autoreset requires.
+
     Discrete actions come back as int32 (the env's dtype), Box actions as float32, unclipped (the
     env clips, or, as REF, does not).
     """
@@ -49,21 +54,73 @@ class TorchPolicy:
     def __init__(self, policy: nn.Module, action_space: gym.Space, deterministic: bool = False):
         self.policy = policy
         self.deterministic = deterministic
-        self.dtype = np.int32 if isinstance(action_space, gym.spaces.Discrete) else np.float32
+        self.discrete = isinstance(action_space, gym.spaces.Discrete)
+        self.dtype = np.int32 if self.discrete else np.float32
+        self.action_shape = tuple(action_space.shape)
+        self.recurrent = bool(getattr(policy, "recurrent", False))
+        # Recurrent carry (set on the first call): state [E, A, H], previous actions, and the
+        # envs whose next step starts an episode.
+        self.state: torch.Tensor | None = None
+        self.prev_action: np.ndarray | None = None
+        self.pending_reset: np.ndarray | None = None
+
+    def reset_carry(self, num_envs: int, n_agents: int) -> None:
+        """A fresh recurrent carry for num_envs envs: zero state, every env starting."""
+        self.state = self.policy.initial_state(num_envs)
+        dtype = np.int64 if self.discrete else np.float32
+        self.prev_action = np.zeros((num_envs, n_agents, *self.action_shape), dtype)
+        self.pending_reset = np.ones(num_envs, bool)
 
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(actions[E, A, ...], log_probs[E, A] float32) for obs[E, A, *obs_shape]."""
         with torch.no_grad():
-            dist = self.policy(torch.as_tensor(obs))
+            if self.recurrent:
+                if self.state is None:
+                    self.reset_carry(obs.shape[0], obs.shape[1])
+                dist, self.state = self.policy.step(
+                    torch.as_tensor(obs),
+                    torch.from_numpy(self.prev_action),
+                    self.state,
+                    torch.from_numpy(self.pending_reset),
+                )
+            else:
+                dist = self.policy(torch.as_tensor(obs))
             actions = dist.mode if self.deterministic else dist.sample()
             log_probs = dist.log_prob(actions)
+        if self.recurrent:
+            self.prev_action[:] = actions.numpy()
+            self.pending_reset[:] = False
         return actions.numpy().astype(self.dtype), log_probs.numpy()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.act(obs)[0]
 
     def reset(self, mask: np.ndarray | None = None) -> None:
-        """Feed-forward: nothing to reset."""
+        """Recurrent: the envs under ``mask`` (every env for ``None``) start an episode next."""
+        if self.pending_reset is None:
+            return  # not started yet: the first step starts every episode anyway
+        if mask is None:
+            self.pending_reset[:] = True
+        else:
+            self.pending_reset |= np.asarray(mask, bool)
+
+    def carry_state(self) -> dict[str, torch.Tensor] | None:
+        """The recurrent carry as tensors (for checkpoints), or None."""
+        if self.state is None:
+            return None
+        return {
+            "state": self.state.clone(),
+            "prev_action": torch.from_numpy(self.prev_action.copy()),
+            "pending_reset": torch.from_numpy(self.pending_reset.copy()),
+        }
+
+    def load_carry_state(self, carry: dict[str, torch.Tensor] | None) -> None:
+        if carry is None:
+            self.state = self.prev_action = self.pending_reset = None
+            return
+        self.state = carry["state"].clone()
+        self.prev_action = carry["prev_action"].numpy().copy()
+        self.pending_reset = carry["pending_reset"].numpy().copy()
 
 
 def summarize(returns: np.ndarray | list[float]) -> dict[str, Any]:

@@ -289,6 +289,22 @@ class CNNPolicy(_Policy):
         return self.head(self.torso(features))
 
 
+def _gru_cell(cell: nn.GRUCell, x: Tensor, h: Tensor) -> Tensor:
+    """``cell(x, h)`` written out from its weights (the standard GRU update, r/z/n gate order).
+
+    The fused ``gru_cell`` kernel has no vmap batching rule, so the concurrent scheme's
+    per-agent weights would fall back to a slow per-agent loop; these few ops batch natively.
+    """
+    gi = nn.functional.linear(x, cell.weight_ih, cell.bias_ih)  # [N, 3 * hidden]
+    gh = nn.functional.linear(h, cell.weight_hh, cell.bias_hh)
+    i_r, i_z, i_n = gi.chunk(3, dim=-1)
+    h_r, h_z, h_n = gh.chunk(3, dim=-1)
+    reset = torch.sigmoid(i_r + h_r)
+    update = torch.sigmoid(i_z + h_z)
+    new = torch.tanh(i_n + reset * h_n)
+    return (1.0 - update) * new + update * h
+
+
 class GRUPolicy(_Policy):
     """Recurrent policy: [obs, previous action] -> optional tanh MLP -> GRU cell -> linear head.
 
@@ -336,7 +352,9 @@ class GRUPolicy(_Policy):
                 )
             # Reset rows may hold a placeholder index; map it to 0 before one_hot sees it.
             idx = torch.where(reset, 0, idx.long())
-            enc = nn.functional.one_hot(idx, self.action_enc_dim).to(ref.dtype)
+            # A comparison, not one_hot: one_hot checks index values, which vmap cannot batch.
+            classes = torch.arange(self.action_enc_dim, device=ref.device)
+            enc = (idx.unsqueeze(-1) == classes).to(ref.dtype)
         else:
             enc = torch.as_tensor(prev_action, dtype=ref.dtype, device=ref.device)
             if enc.shape != (*batch, self.action_enc_dim):
@@ -375,7 +393,7 @@ class GRUPolicy(_Policy):
         state = torch.where(reset.unsqueeze(-1), 0.0, state)
         x = torch.cat([obs, self._encode_action(prev_action, batch, reset)], dim=-1)
         x = self.features(x).reshape(-1, self.cell.input_size)  # GRUCell wants [N, in]
-        h = self.cell(x, state.reshape(-1, self.hidden_size))  # [N, hidden]
+        h = _gru_cell(self.cell, x, state.reshape(-1, self.hidden_size))  # [N, hidden]
         return h.reshape(*batch, self.hidden_size)
 
     def step(
@@ -399,9 +417,29 @@ class GRUPolicy(_Policy):
         actions = _pick(dist, deterministic)
         return actions, dist.log_prob(actions), h
 
+    def forward(
+        self,
+        obs: Tensor,
+        prev_actions: Tensor,
+        starts: Tensor,
+        initial_state: Tensor,
+        return_state: bool = False,
+    ) -> Distribution | tuple[Distribution, Tensor]:
+        """``sequence``; with ``return_state`` also the hidden state after the last step.
+
+        Being ``forward``, this is what ``torch.func.functional_call`` (used by the concurrent
+        scheme's per-agent weights) runs.
+        """
+        return self.sequence(obs, prev_actions, starts, initial_state, return_state)
+
     def sequence(
-        self, obs: Tensor, prev_actions: Tensor, starts: Tensor, initial_state: Tensor
-    ) -> Distribution:
+        self,
+        obs: Tensor,
+        prev_actions: Tensor,
+        starts: Tensor,
+        initial_state: Tensor,
+        return_state: bool = False,
+    ) -> Distribution | tuple[Distribution, Tensor]:
         """Unrolls over ``obs[T, *batch, obs_dim]``; returns a distribution over ``[T, *batch]``."""
         # prev_actions: [T, *batch] (Discrete) or [T, *batch, act_dim]; starts: [T, *batch] bool;
         # initial_state: [*batch, hidden] (the state before step 0, ignored where starts[0]).
@@ -416,7 +454,8 @@ class GRUPolicy(_Policy):
         for t in range(length):  # T is short (<= horizon); a Python loop keeps this readable
             h = self._advance(obs[t], prev_actions[t], h, starts[t])
             states.append(h)
-        return self.head(torch.stack(states))  # head over [T, *batch, hidden]
+        dist = self.head(torch.stack(states))  # head over [T, *batch, hidden]
+        return (dist, h) if return_state else dist
 
 
 class ValueMLP(nn.Module):

@@ -1,14 +1,22 @@
-"""PS-TRPO training: one shared policy for every agent (paper Algorithm 1, spec 5.2 and 5.4).
+"""TRPO training of multi-agent policies (paper Algorithm 1, spec 5.2 and 5.4); PS-TRPO by default.
 
-``python -m madrl_fast.train [--env pursuit] [--iterations N] [--run-dir DIR] ...`` (every
-``TrainConfig`` field is a flag; ``--help`` lists them) or ``train(TrainConfig(...))``.
+``python -m madrl_fast.train [--env pursuit] [--scheme shared] [--policy mlp] [--iterations N]
+[--run-dir DIR] [--time-budget MINUTES] ...`` (every ``TrainConfig`` field is a flag; ``--help``
+lists them) or ``train(TrainConfig(...))``.
 
 One iteration:
 
-1. collect ``T = ceil(batch_size / (num_envs * n_agents))`` steps of every env with the current
-   policy (sampled under ``no_grad``); parameter sharing makes each agent-step a batch row;
+1. collect ``T`` steps of every env with the current policy (sampled under ``no_grad``):
+   ``T = ceil(batch_size / (num_envs * n_agents))`` for ``shared`` (the batch counts
+   agent-steps), ``ceil(batch_size / num_envs)`` for ``concurrent`` and ``centralized`` (env
+   steps, spec 5.2); a recurrent policy carries each agent's hidden state and previous action
+   across steps and iterations, reset where an episode starts;
 2. predict the baseline on the batch *before* refitting it, GAE(γ, λ), standardise;
-3. one ``trpo_step`` on the pooled ``T * num_envs * n_agents`` agent-steps;
+3. the TRPO step of the scheme (``madrl_fast.schemes``): ``shared`` pools every agent-step into
+   one batch; ``concurrent`` gives each agent's weights its own trust region
+   (``grouped_trpo_step``); ``centralized`` steps the joint (factored) policy on env-steps with
+   the team-mean reward.  Recurrent policies are unrolled over the whole ``(T, E, A)`` buffer
+   from the carried state, with the episode starts inside it resetting the state;
 4. refit the baseline on the discounted returns (the linear baseline sees each row's time step
    within its episode; episodes run across iterations, so a per-env time offset is carried).
 
@@ -27,10 +35,9 @@ Run directory:
 ``checkpoint.pt`` policy, baseline, counters, torch RNG state, env replay log (written
                   atomically: temp file in the same directory, fsync, ``os.replace``)
 ``eval.json``     ``evaluate.evaluate_all`` of the final policy (global return)
+``tensorboard/``  TensorBoard event files: every metric per iteration, the final evaluation
+``learning_curve.png``  global return against agent-steps and wall time (written at the end)
 ================  ===========================================================================
-
-Not included: TensorBoard events and the learning-curve plot (tensorboard and matplotlib are
-not dependencies; ``metrics.csv`` has the curve).
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ import ast
 import csv
 import dataclasses
 import inspect
+import io
 import json
 import math
 import os
@@ -56,12 +64,14 @@ import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from torch.distributions import Independent
+from torch.utils.tensorboard import SummaryWriter
+from tqdm.auto import tqdm
 
 import madrl_fast as mf
-from madrl_fast.algos.trpo import TRPOConfig, trpo_step
-from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline
+from madrl_fast.algos.trpo import TRPOConfig, grouped_trpo_step, trpo_step
+from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline, PerAgentBaselines
 from madrl_fast.evaluate import EVAL_SEED_KEY, MAX_EVAL_ENVS, TorchPolicy, evaluate_all
-from madrl_fast.nets import make_policy
 from madrl_fast.rollout import (
     RolloutBuffer,
     bootstrap_values,
@@ -73,14 +83,17 @@ from madrl_fast.rollout import (
     next_time_offset,
     standardize,
 )
+from madrl_fast.schemes import (
+    SCHEMES,
+    build_scheme_policy,
+    joint_observation_space,
+    learner_view,
+    rollout_steps,
+)
 
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2  # 2: scheme policies (state-dict keys under base./stacked.), GRU carry
 TRAIN_SEED_KEY = 1  # seed_for(seed, TRAIN_SEED_KEY, iteration): the seeded env resets
 AUTO_RESET_EPISODES = 10  # env_reset_every=0: reset after about this many max_cycles of steps
-GRU_NOT_IMPLEMENTED = (
-    "policy='gru' is not implemented in the PS-TRPO trainer yet (needs sequence batches with "
-    "per-agent hidden states); use policy='mlp' or 'cnn'"
-)
 
 
 @dataclass
@@ -97,6 +110,11 @@ class TrainConfig:
     """Envs stepped in parallel."""
     num_threads: int = 1
     """Threads the env kernel splits the envs over."""
+    torch_threads: int = 0
+    """torch intra-op threads for the run (0 = torch's default); 1 is much faster for small nets
+    on a busy machine."""
+    scheme: Literal["shared", "concurrent", "centralized"] = "shared"
+    """Multi-agent scheme: one shared policy, one policy per agent, or one joint policy."""
     seed: int = 0
     """Seeds the policy/baseline initialisation, action sampling and env resets."""
     iterations: int = 100
@@ -119,10 +137,12 @@ class TrainConfig:
     """Conjugate-gradient iterations."""
     cg_damping: float = 1e-5
     """Damping of the Fisher-vector product."""
+    fvp: Literal["autograd", "finite_difference"] = "autograd"
+    """Fisher-vector products by double backprop, or by finite differences (REF's GRU path)."""
     policy: Literal["mlp", "cnn", "gru"] = "mlp"
-    """Policy network ("cnn" needs an image obs_layout; "gru" is not implemented yet)."""
+    """Policy network ("cnn" needs an image obs_layout; "gru" is a GRU-32 on [obs, prev action])."""
     hidden: tuple[int, ...] = (100, 50, 25)
-    """Hidden layer widths of the policy."""
+    """Hidden layer widths of the policy (for "gru": its feature MLP before the GRU)."""
     env_reset_every: int = 0
     """Iterations between seeded resets of all envs (episodes in flight are cut); 0 = auto."""
     run_dir: str | None = None
@@ -135,6 +155,8 @@ class TrainConfig:
     """Evaluate the policy's mode instead of sampling (REF evaluates stochastically)."""
     log_every: int = 1
     """Print a progress line every this many iterations."""
+    progress: bool = True
+    """Show a tqdm progress bar (iteration, agent-steps/s, returns) on stderr."""
     checkpoint_every: int = 1
     """Write checkpoint.pt every this many iterations (and always at the end)."""
     resume: str | None = None
@@ -149,6 +171,7 @@ class TrainConfig:
         checks |= {
             "seed": _is_int(self.seed) and 0 <= self.seed < 2**63,
             "env_reset_every": _is_int(self.env_reset_every) and self.env_reset_every >= 0,
+            "torch_threads": _is_int(self.torch_threads) and self.torch_threads >= 0,
             "gamma": 0.0 <= self.gamma <= 1.0,
             "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
             "max_kl": self.max_kl > 0,
@@ -156,6 +179,8 @@ class TrainConfig:
             "baseline": self.baseline in ("linear", "mlp"),
             "reward": self.reward in ("local", "global"),
             "policy": self.policy in ("mlp", "cnn", "gru"),
+            "scheme": self.scheme in SCHEMES,
+            "fvp": self.fvp in ("autograd", "finite_difference"),
             "hidden": all(_is_int(h) and h >= 1 for h in self.hidden),
             "time_budget_minutes": self.time_budget_minutes is None or self.time_budget_minutes > 0,
         }
@@ -164,6 +189,8 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name}: invalid value {getattr(self, name)!r}")
         if self.env not in mf.REGISTRY:
             raise ValueError(f"TrainConfig.env: unknown task {self.env!r}; {sorted(mf.REGISTRY)}")
+        if self.scheme == "centralized" and self.policy == "gru":
+            raise ValueError("TrainConfig.policy: scheme 'centralized' supports 'mlp' or 'cnn'")
 
 
 # Fields a resumed run takes from the caller; every other field comes from RUN_DIR/config.json
@@ -174,6 +201,7 @@ RUN_CONTROL_FIELDS = (
     "eval_episodes",
     "eval_deterministic",
     "log_every",
+    "progress",
     "checkpoint_every",
 )
 
@@ -223,22 +251,41 @@ def make_env(config: TrainConfig, num_envs: int, seed: int = 0) -> Any:
 
 
 def build_policy(config: TrainConfig, env: Any) -> nn.Module:
-    """The shared policy for ``env``'s single-agent spaces."""
-    if config.policy == "gru":
-        raise NotImplementedError(GRU_NOT_IMPLEMENTED)
-    return make_policy(
-        config.policy, env.single_observation_space, env.single_action_space, hidden=config.hidden
+    """The scheme's policy (``madrl_fast.schemes``) for ``env``'s spaces and agent count."""
+    return build_scheme_policy(
+        config.scheme,
+        config.policy,
+        env.single_observation_space,
+        env.single_action_space,
+        env.num_agents,
+        config.hidden,
     )
 
 
-def build_baseline(config: TrainConfig, env: Any) -> LinearFeatureBaseline | MLPValueBaseline:
-    if config.baseline == "linear":
-        return LinearFeatureBaseline()
-    return MLPValueBaseline(math.prod(env.single_observation_space.shape), seed=config.seed)
+Baseline = LinearFeatureBaseline | MLPValueBaseline | PerAgentBaselines
 
 
-def baseline_state(baseline: LinearFeatureBaseline | MLPValueBaseline) -> dict[str, Any]:
+def build_baseline(config: TrainConfig, env: Any) -> Baseline:
+    """One baseline on agent rows (shared), one per agent (concurrent), or one on joint
+    observations (centralized)."""
+    space = env.single_observation_space
+    if config.scheme == "centralized":
+        space = joint_observation_space(space, env.num_agents)
+
+    def one(seed: int) -> LinearFeatureBaseline | MLPValueBaseline:
+        if config.baseline == "linear":
+            return LinearFeatureBaseline()
+        return MLPValueBaseline(math.prod(space.shape), seed=seed)
+
+    if config.scheme == "concurrent":
+        return PerAgentBaselines([one(seed_for(config.seed, j)) for j in range(env.num_agents)])
+    return one(config.seed)
+
+
+def baseline_state(baseline: Baseline) -> dict[str, Any]:
     """Everything a baseline needs to continue exactly (tensors and Python scalars only)."""
+    if isinstance(baseline, PerAgentBaselines):
+        return {"kind": "per_agent", "agents": [baseline_state(b) for b in baseline.baselines]}
     if isinstance(baseline, LinearFeatureBaseline):
         coeffs = None if baseline.coeffs is None else torch.from_numpy(baseline.coeffs.copy())
         return {"kind": "linear", "coeffs": coeffs, "reg_used": baseline.reg_used}
@@ -253,9 +300,11 @@ def baseline_state(baseline: LinearFeatureBaseline | MLPValueBaseline) -> dict[s
     }
 
 
-def load_baseline_state(
-    baseline: LinearFeatureBaseline | MLPValueBaseline, state: dict[str, Any]
-) -> None:
+def load_baseline_state(baseline: Baseline, state: dict[str, Any]) -> None:
+    if isinstance(baseline, PerAgentBaselines):
+        for b, agent_state in zip(baseline.baselines, state["agents"], strict=True):
+            load_baseline_state(b, agent_state)
+        return
     if isinstance(baseline, LinearFeatureBaseline):
         coeffs = state["coeffs"]
         baseline.coeffs = None if coeffs is None else coeffs.numpy().astype(np.float64)
@@ -453,15 +502,20 @@ def _progress(row: dict[str, Any], total: int) -> str:
     )
 
 
+def _bar_postfix(row: dict[str, Any]) -> str:
+    g, r = row["global_return"], row["return"]
+    ret = "n/a" if math.isnan(g) else f"{g:.2f}"
+    train_ret = "n/a" if math.isnan(r) else f"{r:.2f}"
+    return f"{row['agent_steps_per_s']:,.0f} agent-steps/s, global {ret}, train {train_ret}"
+
+
 def train(config: TrainConfig) -> dict[str, Any]:
-    """Runs (or resumes) PS-TRPO; returns ``{"run_dir", "iteration", "agent_steps",
+    """Runs (or resumes) a TRPO run; returns ``{"run_dir", "iteration", "agent_steps",
     "stop_reason", "eval"}`` (``stop_reason``: "iterations" or "time_budget")."""
     session_start = time.perf_counter()
     config = _resolve_resume(config)
     run_dir = Path(config.run_dir) if config.run_dir else _default_run_dir(config)
     ckpt_path = run_dir / "checkpoint.pt"
-    if config.policy == "gru":  # before anything is written
-        raise NotImplementedError(GRU_NOT_IMPLEMENTED)
     checkpoint = None
     if config.resume is not None:
         checkpoint = torch.load(ckpt_path, weights_only=True)
@@ -472,10 +526,125 @@ def train(config: TrainConfig) -> dict[str, Any]:
     run_dir.mkdir(parents=True, exist_ok=True)
 
     env = make_env(config, config.num_envs, config.seed)
+    threads = torch.get_num_threads()
+    if config.torch_threads:
+        torch.set_num_threads(config.torch_threads)
     try:
         return _train(config, env, run_dir, checkpoint, session_start)
     finally:
+        torch.set_num_threads(threads)  # a process-wide setting: leave it as found
         env.close()
+
+
+class _StepHook:
+    """``collect``'s ``on_step``: episode statistics, and episode starts for a recurrent actor."""
+
+    def __init__(self, actor: TorchPolicy) -> None:
+        self.actor = actor
+        self.stats = _EpisodeStats()
+
+    def __call__(self, t: int, info: dict[str, Any]) -> None:
+        self.stats(t, info)
+        self.actor.reset(info["_episode"])
+
+
+def _sequence_batch(
+    buffer: RolloutBuffer, carry: dict[str, torch.Tensor]
+) -> dict[str, torch.Tensor]:
+    """The recurrent policy's inputs for the whole buffer, reconstructed from what the actor
+    saw: each step's previous action is the buffer's previous row (the carried one at row 0),
+    and an episode starts after every end (at row 0: where the actor had a reset pending)."""
+    actions = torch.from_numpy(buffer.actions)  # (T, E, A, ...)
+    prev = torch.cat([carry["prev_action"][None].to(actions.dtype), actions[:-1]])
+    ends = torch.from_numpy(buffer.dones)  # (T, E)
+    starts = torch.cat([carry["pending_reset"][None], ends[:-1]])  # (T, E)
+    A = buffer.n_agents
+    return {
+        "obs": torch.from_numpy(buffer.obs),
+        "prev_actions": prev,
+        "starts": starts[:, :, None].expand(-1, -1, A),
+        "initial_state": carry["state"],
+    }
+
+
+def _trpo_update(
+    config: TrainConfig,
+    policy: nn.Module,
+    trpo_config: TRPOConfig,
+    buffer: RolloutBuffer,
+    advantages: np.ndarray,
+    carry: dict[str, torch.Tensor] | None,
+) -> tuple[dict[str, Any], float]:
+    """The scheme's TRPO step on this buffer; returns (metrics of the step, entropy before it).
+
+    ``advantages``: (T, E, A) per agent-step, or (T, E, 1) for ``centralized``.
+    """
+    T, E, A = buffer.T, buffer.num_envs, buffer.n_agents
+    recurrent = policy.recurrent
+    if recurrent:  # sequences over the whole buffer: batch shape (T, E, A)
+        batch: Any = _sequence_batch(buffer, carry)
+        lead: tuple[int, ...] = (T, E)
+
+        def per_agent(net: nn.Module, b: Any) -> Any:
+            return net(**b)
+
+    else:  # independent steps: batch shape (T * E, A)
+        batch = torch.from_numpy(buffer.obs.reshape(T * E, A, *buffer.obs_shape))
+        lead = (T * E,)
+
+        def per_agent(net: nn.Module, b: Any) -> Any:
+            return net(b)
+
+    actions = torch.from_numpy(buffer.actions.reshape(*lead, A, *buffer.action_shape))
+    old_log_probs = torch.from_numpy(buffer.log_probs.reshape(*lead, A))
+    adv = torch.from_numpy(advantages.astype(np.float32))
+    with torch.no_grad():
+        entropy = per_agent(policy, batch).entropy().mean().item()
+
+    if config.scheme == "concurrent":
+        step = grouped_trpo_step(
+            policy, per_agent, batch, actions, adv.reshape(*lead, A), old_log_probs, trpo_config
+        )
+        accepted = step["accepted"]
+        return {
+            "kl": step["kl_max"],
+            "surrogate_improvement": step["improvement_mean"],
+            "line_search": "accepted" if accepted == A else f"accepted {accepted}/{A}",
+            "backtracks": max(step["backtracks"]),
+        }, entropy
+
+    if config.scheme == "centralized":  # the joint policy: product over the agent axis
+
+        def dist_fn(net: nn.Module, b: Any) -> Any:
+            return Independent(per_agent(net, b), 1)
+
+        step = trpo_step(
+            policy,
+            dist_fn,
+            batch,
+            actions,
+            adv.reshape(lead),
+            old_log_probs.sum(dim=-1),
+            trpo_config,
+        )
+    else:  # shared: agents are batch rows
+        step = trpo_step(
+            policy, per_agent, batch, actions, adv.reshape(*lead, A), old_log_probs, trpo_config
+        )
+    return {
+        "kl": step["kl"],
+        "surrogate_improvement": step["improvement"],
+        "line_search": step["status"],
+        "backtracks": step["backtracks"],
+    }, entropy
+
+
+def _standardize(scheme: str, advantages: np.ndarray) -> np.ndarray:
+    """Over the whole batch, or per agent for ``concurrent`` (each agent's own learner)."""
+    if scheme != "concurrent":
+        return standardize(advantages)
+    mean = advantages.mean(axis=(0, 1), keepdims=True)
+    return (advantages - mean) / (advantages.std(axis=(0, 1), keepdims=True) + 1e-8)
 
 
 def _train(
@@ -486,7 +655,7 @@ def _train(
     session_start: float,
 ) -> dict[str, Any]:
     E, A = env.num_envs, env.num_agents
-    T = math.ceil(config.batch_size / (E * A))
+    T = rollout_steps(config.scheme, config.batch_size, E, A)
     reset_every = resolve_env_reset_every(config, env, T)
     action_space = env.single_action_space
 
@@ -494,7 +663,7 @@ def _train(
     policy = build_policy(config, env)
     baseline = build_baseline(config, env)
     trpo_config = TRPOConfig(
-        max_kl=config.max_kl, cg_iters=config.cg_iters, cg_damping=config.cg_damping
+        max_kl=config.max_kl, cg_iters=config.cg_iters, cg_damping=config.cg_damping, fvp=config.fvp
     )
     actor = TorchPolicy(policy, action_space)
     buffer = RolloutBuffer.for_env(env, T)
@@ -510,6 +679,7 @@ def _train(
         iteration, agent_steps = checkpoint["iteration"], checkpoint["agent_steps"]
         wall_time = checkpoint["wall_time_s"]
         time_offset = checkpoint["time_offset"].numpy().astype(np.int64)
+        actor.load_carry_state(checkpoint["actor_carry"])
         if iteration % reset_every:  # else the loop starts with a seeded reset anyway
             logged = checkpoint["action_log"].numpy()
             reset_seed = seed_for(config.seed, TRAIN_SEED_KEY, checkpoint["reset_iteration"])
@@ -528,6 +698,10 @@ def _train(
     }
     write_json(run_dir / "config.json", {**dataclasses.asdict(config), "resolved": resolved})
     metrics = MetricsLog(run_dir / "metrics.csv", keep_until=iteration if checkpoint else None)
+    # purge_step drops events a killed run logged past its checkpoint.
+    writer = SummaryWriter(
+        str(run_dir / "tensorboard"), purge_step=iteration + 1 if checkpoint else None
+    )
 
     def make_checkpoint(clock: float) -> dict[str, Any]:
         # The iteration of the seeded reset that the replay starts from; on a multiple of
@@ -546,6 +720,7 @@ def _train(
             "reset_iteration": reset_iteration,
             "action_log": torch.from_numpy(log),
             "time_offset": torch.from_numpy(time_offset.copy()),
+            "actor_carry": actor.carry_state(),  # recurrent state; None for feed-forward
             "config": json.dumps(dataclasses.asdict(config), default=_json_default),
         }
 
@@ -553,96 +728,104 @@ def _train(
     last_iteration_s = 0.0
     stop_reason = "iterations"
     saved_at = iteration if checkpoint is not None else -1
-    while iteration < config.iterations:
-        if time.perf_counter() - session_start + last_iteration_s > budget_s:
-            stop_reason = "time_budget"
-            break
-        t_start = time.perf_counter()
-        if iteration % reset_every == 0:
-            obs, _ = env.reset(seed=seed_for(config.seed, TRAIN_SEED_KEY, iteration))
-            action_log, time_offset = [], np.zeros(E, np.int64)
+    bar = tqdm(
+        total=config.iterations,
+        initial=iteration,
+        disable=not config.progress,
+        unit="it",
+        dynamic_ncols=True,
+        desc=f"{config.scheme}-{config.policy} {config.env}",
+    )
+    try:
+        while iteration < config.iterations:
+            if time.perf_counter() - session_start + last_iteration_s > budget_s:
+                stop_reason = "time_budget"
+                break
+            t_start = time.perf_counter()
+            if iteration % reset_every == 0:
+                obs, _ = env.reset(seed=seed_for(config.seed, TRAIN_SEED_KEY, iteration))
+                action_log, time_offset = [], np.zeros(E, np.int64)
+                actor.reset(None)
 
-        # 1. Sample T steps of every env; each agent-step is a row of the shared batch.
-        stats = _EpisodeStats()
-        obs = collect(env, actor.act, buffer, obs, on_step=stats)
-        sample_s = time.perf_counter() - t_start
-        action_log.append(buffer.actions.astype(_action_log_dtype(action_space)))
+            # 1. Sample T steps of every env.
+            carry = None
+            if policy.recurrent:
+                if actor.state is None:
+                    actor.reset_carry(E, A)
+                carry = actor.carry_state()  # what the actor starts this buffer from
+            hook = _StepHook(actor)
+            obs = collect(env, actor.act, buffer, obs, on_step=hook)
+            sample_s = time.perf_counter() - t_start
+            action_log.append(buffer.actions.astype(_action_log_dtype(action_space)))
 
-        # 2. Advantages with the baseline as fitted on the previous batches.
-        t_index = episode_time_index(buffer.terminated, buffer.truncated, time_offset)  # (T, E)
-        obs_rows = flat(buffer.obs)  # (N, *obs_shape), N = T * E * A
-        t_rows = flat(t_index, A)  # (N,)
-        buffer.values[:] = baseline.predict(obs_rows, t_rows).reshape(T, E, A)
-        next_values = bootstrap_values(
-            buffer, baseline.predict, t_index, config.bootstrap_truncation
-        )
-        advantages, _ = gae(
-            buffer.rewards,
-            buffer.values,
-            next_values,
-            buffer.terminated,
-            buffer.truncated,
-            config.gamma,
-            config.gae_lambda,
-            config.bootstrap_truncation,
-        )
-        advantages = standardize(advantages)  # (T, E, A)
-
-        # 3. One TRPO step on the pooled batch: parameter sharing = agents are batch rows.
-        obs_t = torch.from_numpy(obs_rows)
-        with torch.no_grad():
-            entropy = policy(obs_t).entropy().mean().item()
-        step = trpo_step(
-            policy,
-            lambda net, batch: net(batch),
-            obs_t,
-            torch.from_numpy(flat(buffer.actions)),
-            torch.from_numpy(flat(advantages).astype(np.float32)),
-            torch.from_numpy(flat(buffer.log_probs)),
-            trpo_config,
-        )
-
-        # 4. Refit the baseline on discounted reward-to-go.  The buffer's end is no episode end:
-        # episodes still running there continue from V(last_obs), as in GAE.
-        returns = discounted_returns(
-            buffer.rewards,
-            buffer.terminated,
-            buffer.truncated,
-            config.gamma,
-            tail_values=next_values[-1],
-        )
-        baseline_mse = baseline.fit(obs_rows, t_rows, flat(returns))
-        time_offset = next_time_offset(t_index, buffer.terminated, buffer.truncated)
-
-        iteration += 1
-        agent_steps += T * E * A
-        if iteration % config.checkpoint_every == 0 or iteration == config.iterations:
-            # The checkpoint's clock excludes its own write; the metrics row includes it.
-            save_checkpoint(
-                run_dir / "checkpoint.pt",
-                make_checkpoint(wall_time + time.perf_counter() - t_start),
+            # 2. Advantages with the baseline as fitted on the previous batches.
+            view = learner_view(config.scheme, buffer)  # per agent-step, or joint per env-step
+            G = view.n_agents
+            t_index = episode_time_index(buffer.terminated, buffer.truncated, time_offset)
+            obs_rows = flat(view.obs)  # (T * E * G, *obs_shape)
+            t_rows = flat(t_index, G)
+            values = baseline.predict(obs_rows, t_rows).reshape(T, E, G)
+            next_values = bootstrap_values(
+                view, baseline.predict, t_index, config.bootstrap_truncation
             )
-            saved_at = iteration
-        loop_s = time.perf_counter() - t_start  # whole loop: sampling, fits, TRPO, checkpoint
-        wall_time += loop_s
-        row = {
-            "iteration": iteration,
-            "agent_steps": agent_steps,
-            "wall_time_s": round(wall_time, 4),
-            "agent_steps_per_s": T * E * A / loop_s,
-            "sample_agent_steps_per_s": T * E * A / sample_s,
-            **stats.row(),
-            "kl": step["kl"],
-            "surrogate_improvement": step["improvement"],
-            "line_search": step["status"],
-            "backtracks": step["backtracks"],
-            "entropy": entropy,
-            "baseline_mse": baseline_mse,
-        }
-        metrics.append(row)
-        last_iteration_s = loop_s
-        if iteration % config.log_every == 0 or iteration == config.iterations:
-            print(_progress(row, config.iterations), flush=True)
+            advantages, _ = gae(
+                view.rewards,
+                values,
+                next_values,
+                buffer.terminated,
+                buffer.truncated,
+                config.gamma,
+                config.gae_lambda,
+                config.bootstrap_truncation,
+            )
+            advantages = _standardize(config.scheme, advantages)  # (T, E, G)
+
+            # 3. The scheme's TRPO step.
+            step, entropy = _trpo_update(config, policy, trpo_config, buffer, advantages, carry)
+
+            # 4. Refit the baseline on discounted reward-to-go.  The buffer's end is no episode
+            # end: episodes still running there continue from V(last_obs), as in GAE.
+            returns = discounted_returns(
+                view.rewards,
+                buffer.terminated,
+                buffer.truncated,
+                config.gamma,
+                tail_values=next_values[-1],
+            )
+            baseline_mse = baseline.fit(obs_rows, t_rows, flat(returns))
+            time_offset = next_time_offset(t_index, buffer.terminated, buffer.truncated)
+
+            iteration += 1
+            agent_steps += T * E * A
+            if iteration % config.checkpoint_every == 0 or iteration == config.iterations:
+                # The checkpoint's clock excludes its own write; the metrics row includes it.
+                save_checkpoint(
+                    run_dir / "checkpoint.pt",
+                    make_checkpoint(wall_time + time.perf_counter() - t_start),
+                )
+                saved_at = iteration
+            loop_s = time.perf_counter() - t_start  # whole loop: sampling, fits, TRPO, checkpoint
+            wall_time += loop_s
+            row = {
+                "iteration": iteration,
+                "agent_steps": agent_steps,
+                "wall_time_s": round(wall_time, 4),
+                "agent_steps_per_s": T * E * A / loop_s,
+                "sample_agent_steps_per_s": T * E * A / sample_s,
+                **hook.stats.row(),
+                **step,
+                "entropy": entropy,
+                "baseline_mse": baseline_mse,
+            }
+            metrics.append(row)
+            _log_scalars(writer, row)
+            last_iteration_s = loop_s
+            bar.update(1)
+            bar.set_postfix_str(_bar_postfix(row), refresh=False)
+            if iteration % config.log_every == 0 or iteration == config.iterations:
+                bar.write(_progress(row, config.iterations))
+    finally:
+        bar.close()
 
     if saved_at != iteration:
         save_checkpoint(run_dir / "checkpoint.pt", make_checkpoint(wall_time))
@@ -654,6 +837,11 @@ def _train(
         result = evaluate_all(eval_env, policy, episodes, eval_seed, config.eval_deterministic)
     result.update(iteration=iteration, agent_steps=agent_steps, stop_reason=stop_reason)
     write_json(run_dir / "eval.json", result)
+    for name in ("policy", "heuristic", "random"):
+        if result.get(name) is not None:
+            writer.add_scalar(f"eval/{name}_mean_return", result[name]["mean_return"], iteration)
+    writer.close()
+    plot_learning_curve(run_dir / "metrics.csv", run_dir / "learning_curve.png", result)
     heuristic = result["heuristic"]
     print(
         f"eval ({episodes} episodes): trained {result['mean_return']:.3f}"
@@ -668,6 +856,48 @@ def _train(
         "stop_reason": stop_reason,
         "eval": result,
     }
+
+
+def _log_scalars(writer: SummaryWriter, row: dict[str, Any]) -> None:
+    """Every numeric metric of an iteration as ``train/<name>`` at step ``iteration``."""
+    step = int(row["iteration"])
+    for key, value in row.items():
+        if key != "iteration" and isinstance(value, int | float) and math.isfinite(value):
+            writer.add_scalar(f"train/{key}", value, step)
+
+
+def plot_learning_curve(
+    metrics_path: Path, out_path: Path, result: dict[str, Any] | None = None
+) -> None:
+    """PNG of the per-iteration mean global return against agent-steps and wall time, with the
+    final evaluation (trained, heuristic, random) as horizontal lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")  # files only, no display
+    import matplotlib.pyplot as plt
+
+    rows = read_metrics(metrics_path)
+    steps = np.array([r["agent_steps"] for r in rows])
+    clock = np.array([r["wall_time_s"] for r in rows]) / 60.0
+    returns = np.array([r["global_return"] for r in rows])
+    ok = np.isfinite(returns)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    for ax, x, label in ((axes[0], steps, "agent-steps"), (axes[1], clock, "wall time (min)")):
+        ax.plot(x[ok], returns[ok], lw=1.2, label="training episodes")
+        for name, style in (("policy", "-"), ("heuristic", "--"), ("random", ":")):
+            r = (result or {}).get(name)
+            if r is not None:
+                ax.axhline(r["mean_return"], ls=style, c="k", lw=0.8, label=f"eval: {name}")
+        ax.set_xlabel(label)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean global return")
+    axes[0].legend(fontsize=8)
+    fig.suptitle(out_path.parent.name)
+    fig.tight_layout()
+    data = io.BytesIO()
+    fig.savefig(data, format="png", dpi=100)
+    plt.close(fig)
+    atomic_write_bytes(out_path, lambda f: f.write(data.getvalue()))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -741,6 +971,8 @@ def build_parser() -> argparse.ArgumentParser:
             parser.add_argument(flag, nargs="+", type=int, metavar="N", help=help_text)
         elif origin is Literal:
             parser.add_argument(flag, choices=typing.get_args(hint), help=help_text)
+        elif f.name == "time_budget_minutes":
+            parser.add_argument(flag, "--time-budget", type=hint, metavar="MINUTES", help=help_text)
         else:
             parser.add_argument(flag, type=hint, help=help_text)
     return parser

@@ -37,6 +37,8 @@ def tiny_config(run_dir: Path, **overrides: Any) -> TrainConfig:
         hidden=(16,),
         eval_episodes=3,
         log_every=1000,
+        progress=False,
+        torch_threads=1,
         run_dir=str(run_dir),
     )
     settings.update(overrides)
@@ -95,17 +97,27 @@ def _final_state(run_dir: Path) -> tuple[torch.Tensor, dict, list[dict]]:
 
 
 @pytest.mark.parametrize(
-    "env, baseline, killed_after",
+    "env, baseline, killed_after, scheme, policy",
     [
-        ("pursuit", "linear", 1),  # resumes mid reset period: the env is replayed
-        ("pursuit", "linear", 2),  # resumes on a seeded reset
-        ("pursuit", "mlp", 1),  # the MLP baseline's optimiser and shuffling state
-        ("waterworld", "linear", 1),  # Box actions in the replay log
+        ("pursuit", "linear", 1, "shared", "mlp"),  # mid reset period: the env is replayed
+        ("pursuit", "linear", 2, "shared", "mlp"),  # resumes on a seeded reset
+        ("pursuit", "mlp", 1, "shared", "mlp"),  # the MLP baseline's optimiser and shuffling
+        ("waterworld", "linear", 1, "shared", "mlp"),  # Box actions in the replay log
+        ("pursuit", "linear", 1, "concurrent", "mlp"),  # per-agent weights and baselines
+        ("pursuit", "mlp", 1, "concurrent", "mlp"),
+        ("pursuit", "linear", 1, "centralized", "mlp"),
+        ("waterworld", "linear", 1, "centralized", "mlp"),
+        ("pursuit", "linear", 1, "shared", "gru"),  # the hidden state carried over the kill
+        ("pursuit", "linear", 2, "shared", "gru"),
+        ("waterworld", "linear", 1, "concurrent", "gru"),
     ],
 )
-def test_resume_continues_bit_for_bit(tmp_path, capsys, env, baseline, killed_after):
+def test_resume_continues_bit_for_bit(
+    tmp_path, capsys, env, baseline, killed_after, scheme, policy
+):
     options = dict(TINY_ENV) if env == "pursuit" else dict(TINY_WATERWORLD)
     common = dict(env=env, env_options=options, baseline=baseline, env_reset_every=2, seed=3)
+    common |= dict(scheme=scheme, policy=policy)
     run_quiet(tiny_config(tmp_path / "full", **common), capsys)
     run_quiet(tiny_config(tmp_path / "split", iterations=killed_after, **common), capsys)
     resumed = run_quiet(
@@ -116,15 +128,27 @@ def test_resume_continues_bit_for_bit(tmp_path, capsys, env, baseline, killed_af
     params_full, baseline_full, rows_full = _final_state(tmp_path / "full")
     params_split, baseline_split, rows_split = _final_state(tmp_path / "split")
     assert torch.equal(params_full, params_split)
-    if baseline == "linear":
-        assert torch.equal(baseline_full["coeffs"], baseline_split["coeffs"])
-    else:
-        for key, value in baseline_full["net"].items():
-            assert torch.equal(value, baseline_split["net"][key])
+    _assert_same_state(baseline_full, baseline_split)
     assert rows_full == rows_split
     eval_full = json.loads((tmp_path / "full" / "eval.json").read_text())
     eval_split = json.loads((tmp_path / "split" / "eval.json").read_text())
     assert eval_full["returns"] == eval_split["returns"]
+
+
+def _assert_same_state(a: Any, b: Any) -> None:
+    """Nested dicts / lists of tensors and scalars, compared exactly."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            _assert_same_state(a[key], b[key])
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_same_state(x, y)
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b)
+    else:
+        assert a == b
 
 
 def test_resume_differs_without_the_replay(tmp_path, capsys, monkeypatch):
@@ -133,6 +157,17 @@ def test_resume_differs_without_the_replay(tmp_path, capsys, monkeypatch):
     run_quiet(tiny_config(tmp_path / "full", **common), capsys)
     run_quiet(tiny_config(tmp_path / "split", iterations=1, **common), capsys)
     monkeypatch.setattr(train, "_replay", lambda env, seed, actions: env.reset(seed=seed + 1)[0])
+    run_quiet(TrainConfig(resume=str(tmp_path / "split"), iterations=3), capsys)
+    assert not torch.equal(_final_state(tmp_path / "full")[0], _final_state(tmp_path / "split")[0])
+
+
+def test_gru_resume_differs_without_the_carried_state(tmp_path, capsys, monkeypatch):
+    # Guards the GRU resume cases: the hidden state carried across the kill matters.
+    common = dict(env_reset_every=3, seed=3, policy="gru")
+    run_quiet(tiny_config(tmp_path / "full", **common), capsys)
+    run_quiet(tiny_config(tmp_path / "split", iterations=1, **common), capsys)
+    # The resumed actor starts from a fresh carry (zero state, every episode "starting").
+    monkeypatch.setattr(train.TorchPolicy, "load_carry_state", lambda self, carry: None)
     run_quiet(TrainConfig(resume=str(tmp_path / "split"), iterations=3), capsys)
     assert not torch.equal(_final_state(tmp_path / "full")[0], _final_state(tmp_path / "split")[0])
 
@@ -155,7 +190,14 @@ def test_checkpoint_is_complete_and_leaves_no_temp_files(tmp_path, capsys):
     for key in ("policy", "baseline", "torch_rng", "action_log", "time_offset"):
         assert key in checkpoint
     names = sorted(p.name for p in (tmp_path / "run").iterdir())
-    assert names == ["checkpoint.pt", "config.json", "eval.json", "metrics.csv"]
+    assert names == [
+        "checkpoint.pt",
+        "config.json",
+        "eval.json",
+        "learning_curve.png",
+        "metrics.csv",
+        "tensorboard",
+    ]
 
 
 def test_failed_checkpoint_write_keeps_the_previous_file(tmp_path, monkeypatch):
@@ -233,6 +275,8 @@ def test_cli_flags_map_onto_the_config(tmp_path):
         ["--env-option", "x_size"],  # no '='
         ["--env-option", "=3"],
         ["--reward", "team"],
+        ["--scheme", "pooled"],
+        ["--scheme", "centralized", "--policy", "gru"],
         ["--num-envs", "0"],
         ["--resume", "somewhere", "--gamma", "0.9"],  # learning settings are fixed on resume
     ],
@@ -243,10 +287,31 @@ def test_cli_rejects_bad_arguments(argv, capsys):
     assert "error" in capsys.readouterr().err
 
 
-def test_gru_policy_is_reported_as_not_implemented(tmp_path):
-    with pytest.raises(NotImplementedError, match="gru"):
-        train.train(tiny_config(tmp_path / "run", policy="gru"))
-    assert not (tmp_path / "run").exists()  # refused before anything was written
+def test_run_writes_tensorboard_events_and_learning_curve(tmp_path, capsys):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run_dir = tmp_path / "run"
+    run_quiet(tiny_config(run_dir, iterations=3), capsys)
+    events = EventAccumulator(str(run_dir / "tensorboard"))
+    events.Reload()
+    tags = events.Tags()["scalars"]
+    assert {"train/agent_steps_per_s", "train/kl", "eval/policy_mean_return"} <= set(tags)
+    assert [e.step for e in events.Scalars("train/kl")] == [1, 2, 3]
+    png = (run_dir / "learning_curve.png").read_bytes()
+    assert png.startswith(b"\x89PNG\r\n\x1a\n") and len(png) > 1000
+
+
+def test_progress_bar_reports_iteration_rate_and_returns(tmp_path, capsys):
+    run_quiet(tiny_config(tmp_path / "run", iterations=2, progress=False), capsys)
+    train.train(TrainConfig(resume=str(tmp_path / "run"), iterations=4, progress=True))
+    err = capsys.readouterr().err
+    assert "4/4" in err and "agent-steps/s" in err and "global" in err
+
+
+def test_cli_accepts_scheme_policy_and_time_budget_alias():
+    config = parse_args(["--scheme", "concurrent", "--policy", "gru", "--time-budget", "2"])
+    assert config.scheme == "concurrent" and config.policy == "gru"
+    assert config.time_budget_minutes == 2.0
 
 
 def test_cnn_policy_trains_on_image_observations(tmp_path, capsys):

@@ -9,6 +9,7 @@ from __future__ import annotations
 import copy
 from typing import Any
 
+import gymnasium as gym
 import pytest
 import torch
 from torch import Tensor, nn
@@ -17,9 +18,13 @@ from torch.distributions import Categorical, Distribution, Independent, Normal
 from madrl_fast.algos.trpo import (
     TRPOConfig,
     conjugate_gradient,
+    grouped_conjugate_gradient,
+    grouped_trpo_step,
     make_fisher_vector_product,
     trpo_step,
 )
+from madrl_fast.nets import make_policy
+from madrl_fast.schemes import ConcurrentPolicy
 
 # ---------------------------------------------------------------------------------------------
 # Tiny policies and closed-form KLs.
@@ -441,3 +446,79 @@ def test_invalid_inputs() -> None:
         trpo_step(**{**problem, "advantages": problem["advantages"][:8]}, config=TRPOConfig())
     with pytest.raises(ValueError, match="actions"):  # (16, 1) would broadcast to (16, 16)
         trpo_step(**{**problem, "actions": problem["actions"][:, None]}, config=TRPOConfig())
+
+
+# ---------------------------------------------------------------------------------------------
+# Grouped TRPO (the concurrent scheme): G independent trust regions in one batched step.
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("fvp", ["autograd", "finite_difference"])
+def test_grouped_step_equals_separate_steps(fvp: str) -> None:
+    torch.manual_seed(0)
+    G, N = 3, 64
+    obs_space = gym.spaces.Box(-1.0, 1.0, (4,))
+    # float64: CG amplifies float32 round-off, which would hide a real mismatch in tolerance
+    bases = [
+        make_policy("mlp", obs_space, gym.spaces.Discrete(3), hidden=(8,)).double()
+        for _ in range(G)
+    ]
+    copies = [copy.deepcopy(b) for b in bases]
+    policy = ConcurrentPolicy(bases, (4,))
+    obs = torch.randn(N, G, 4, dtype=torch.float64)
+    with torch.no_grad():
+        dist = policy(obs)
+        actions = dist.sample()
+        old_log_probs = dist.log_prob(actions)
+    # Group 1 gets zero advantages: it must stay put while the others move.
+    advantages = torch.randn(N, G, dtype=torch.float64) * torch.tensor([1.0, 0.0, 2.0])
+    config = TRPOConfig(max_kl=0.01, fvp=fvp, cg_damping=1e-3)
+    info = grouped_trpo_step(
+        policy, lambda net, b: net(b), obs, actions, advantages, old_log_probs, config
+    )
+    assert info["status"][1] == "zero_gradient" and info["kl"][1] == 0.0
+    assert info["status"][0] == info["status"][2] == "accepted"
+    assert max(info["kl"]) <= 0.01 * (1 + 1e-6)
+    stacked = dict(policy.stacked.items())
+    for j, single in enumerate(copies):
+        step = trpo_step(
+            single,
+            lambda net, b: net(b),
+            obs[:, j],
+            actions[:, j],
+            advantages[:, j],
+            old_log_probs[:, j],
+            config,
+        )
+        assert step["status"] == info["status"][j]
+        assert step["kl"] == pytest.approx(info["kl"][j], rel=1e-6, abs=1e-12)
+        for name, p in single.named_parameters():
+            torch.testing.assert_close(stacked[name.replace(".", "__")][j], p.detach())
+
+
+def test_grouped_conjugate_gradient_solves_each_block() -> None:
+    torch.manual_seed(1)
+    blocks = []
+    for _ in range(3):
+        m = torch.randn(5, 5, dtype=torch.float64)
+        blocks.append(m @ m.T + 5 * torch.eye(5, dtype=torch.float64))
+    A = torch.stack(blocks)  # (G, P, P)
+    b = torch.randn(3, 5, dtype=torch.float64)
+    b[1] = 0.0  # a converged row stays at x = 0
+    x = grouped_conjugate_gradient(lambda v: torch.einsum("gij,gj->gi", A, v), b, iters=5)
+    torch.testing.assert_close(x, torch.linalg.solve(A, b))
+
+
+def test_grouped_step_needs_a_leading_group_axis() -> None:
+    net = nn.Linear(3, 2)
+    with pytest.raises(ValueError, match="group axis"):
+        obs = torch.randn(4, 3)
+        grouped_trpo_step(
+            nn.Sequential(net, nn.Linear(2, 5)),
+            lambda n, b: Categorical(logits=n(b)),
+            obs,
+            torch.zeros(4, dtype=torch.long),
+            torch.ones(4),
+            torch.zeros(4),
+            TRPOConfig(),
+        )

@@ -407,3 +407,256 @@ def trpo_step(
             }
     _set_flat_params(params, theta_old)
     return {**info, "backtracks": config.max_backtracks, "status": "line_search_failed"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Grouped TRPO: independent updates of G policies held as one batched module (concurrent scheme).
+# ---------------------------------------------------------------------------------------------
+
+
+def _group_flat(tensors: Sequence[Tensor], groups: int) -> Tensor:
+    """Per-parameter tensors with a leading group axis -> one (G, P_g) matrix."""
+    return torch.cat([t.reshape(groups, -1) for t in tensors], dim=1)
+
+
+def _group_unflat(flat: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
+    """Inverse of ``_group_flat`` for the shapes of ``params``."""
+    out, offset = [], 0
+    for p in params:
+        n = p[0].numel()
+        out.append(flat[:, offset : offset + n].reshape(p.shape))
+        offset += n
+    return out
+
+
+def _group_means(x: Tensor, mask: Tensor | None) -> Tensor:
+    """Means of ``x[..., G]`` over every axis but the last (the group axis), masked; (G,)."""
+    x = x.reshape(-1, x.shape[-1])
+    if mask is None:
+        return x.mean(dim=0)
+    m = mask.reshape(-1, x.shape[-1]).to(x.dtype)
+    return (x * m).sum(dim=0) / m.sum(dim=0).clamp_min(torch.finfo(x.dtype).tiny)
+
+
+def _group_grad(output: Tensor, params: Sequence[Tensor], create_graph: bool = False) -> Tensor:
+    """∇ output as (G, P_g); ``output`` is a sum of per-group terms, so row j is group j's."""
+    grads = torch.autograd.grad(
+        output, params, create_graph=create_graph, retain_graph=create_graph, allow_unused=True
+    )
+    groups = params[0].shape[0]
+    return _group_flat(
+        [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads, strict=True)],
+        groups,
+    )
+
+
+def _grouped_fd_fvp(
+    kl_sum_fn: Callable[[], Tensor], params: Sequence[Tensor], config: TRPOConfig
+) -> Callable[[Tensor], Tensor]:
+    """Finite-difference products per group, (∇KL_j(θ_j + ε_j v_j) − ∇KL_j(θ_j)) / ε_j, with
+    ε_j relative to ‖θ_j‖ as in ``make_fisher_vector_product``; all groups probed at once."""
+    groups = params[0].shape[0]
+    theta_old = _group_flat([p.detach() for p in params], groups).clone()
+    scale = config.fd_epsilon * (1.0 + theta_old.norm(dim=1))  # (G,)
+    grad_old = _group_grad(kl_sum_fn(), params)
+
+    def set_params(flat: Tensor) -> None:
+        with torch.no_grad():
+            for p, value in zip(params, _group_unflat(flat, params), strict=True):
+                p.copy_(value)
+
+    def fvp(v: Tensor) -> Tensor:
+        norm = v.norm(dim=1)
+        eps = torch.where(norm > 0, scale / torch.where(norm > 0, norm, 1.0), 0.0)[:, None]
+        try:
+            set_params(theta_old + eps * v)
+            grad_probe = _group_grad(kl_sum_fn(), params)
+        finally:
+            set_params(theta_old)
+        safe = torch.where(eps > 0, eps, 1.0)
+        return torch.where(eps > 0, (grad_probe - grad_old) / safe, 0.0) + config.cg_damping * v
+
+    return fvp
+
+
+def _grouped_fvp(
+    kl_sum: Tensor, params: Sequence[Tensor], damping: float
+) -> Callable[[Tensor], Tensor]:
+    """v (G, P_g) -> F_j v_j + damping v_j per row, from the summed per-group KL.
+
+    The groups share no parameters, so the Hessian of the summed KL is block-diagonal and one
+    double-backprop pass yields every block's product.  The graph of ∇KL is built once and
+    reused, valid while the parameters are unchanged.
+    """
+    grad_kl = _group_grad(kl_sum, params, create_graph=True)  # (G, P_g)
+    groups = params[0].shape[0]
+
+    def fvp(v: Tensor) -> Tensor:
+        grads = torch.autograd.grad(
+            (grad_kl * v.detach()).sum(), params, retain_graph=True, allow_unused=True
+        )
+        zeros = [
+            torch.zeros_like(p) if gr is None else gr for p, gr in zip(params, grads, strict=True)
+        ]
+        return _group_flat(zeros, groups) + damping * v
+
+    return fvp
+
+
+def grouped_conjugate_gradient(
+    Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
+) -> Tensor:
+    """``conjugate_gradient`` run independently on each row of ``b`` (G, P) for a block-diagonal A.
+
+    ``Avp`` maps (G, P) -> (G, P), row j being A_j v_j.  Each row has its own step sizes, and a
+    row stops (keeps its x) once its residual is below ``tol`` or its curvature is not positive.
+    """
+    x = torch.zeros_like(b)
+    r, p = b.clone(), b.clone()
+    rr = (r * r).sum(dim=1)  # (G,)
+    active = torch.ones(len(b), dtype=torch.bool, device=b.device)
+    for _ in range(iters):
+        active = active & (rr >= tol)
+        if not active.any():
+            break
+        Ap = Avp(p)
+        curvature = (p * Ap).sum(dim=1)
+        active = active & (curvature > 0)
+        alpha = torch.where(active, rr / torch.where(active, curvature, 1.0), 0.0)[:, None]
+        x = x + alpha * p
+        r = r - alpha * Ap
+        rr_next = (r * r).sum(dim=1)
+        beta = torch.where(active, rr_next / torch.where(active, rr, 1.0), 0.0)[:, None]
+        p = torch.where(active[:, None], r + beta * p, p)
+        rr = torch.where(active, rr_next, rr)
+    return x
+
+
+def grouped_trpo_step(
+    policy: nn.Module,
+    dist_fn: DistFn,
+    batch: Any,
+    actions: Tensor,
+    advantages: Tensor,
+    old_log_probs: Tensor,
+    config: TRPOConfig,
+    mask: Tensor | None = None,
+) -> dict:
+    """G independent TRPO updates at once, one per group of parameters (concurrent learners).
+
+    Every trainable parameter of ``policy`` has a leading group axis G (policy j's weights are
+    ``p[j]``), and ``dist_fn(policy, batch)`` returns a distribution whose batch shape ends with
+    G, group j's entries depending on ``p[j]`` only.  Because the groups share no parameters the
+    Fisher matrix is block-diagonal, so one autograd pass of the summed KL yields every block's
+    Fisher-vector product; conjugate gradient, the KL-boundary scaling and the backtracking line
+    search then run per group (each group accepts the first of its points that improves its own
+    surrogate within its own KL bound).  The result equals G separate ``trpo_step`` calls.
+
+    Args: as ``trpo_step``; ``advantages``, ``old_log_probs`` and ``mask`` have shape (*S, G).
+
+    Returns:
+        Per-group lists ``kl``, ``improvement``, ``backtracks``, ``step_accepted``, ``status``
+        (``"accepted"`` or ``"line_search_failed"``, else a reason as in ``trpo_step``), plus
+        ``kl_mean``, ``kl_max``, ``improvement_mean`` and ``accepted`` (how many groups moved).
+    """
+    params = [p for p in policy.parameters() if p.requires_grad]
+    if not params:
+        raise ValueError("grouped_trpo_step: the policy has no trainable parameters")
+    groups = params[0].shape[0]
+    if any(p.dim() == 0 or p.shape[0] != groups for p in params):
+        raise ValueError("grouped_trpo_step: every parameter needs the same leading group axis")
+    advantages, old_log_probs = advantages.detach(), old_log_probs.detach()
+    theta_old = _group_flat([p.detach() for p in params], groups).clone()  # (G, P_g)
+
+    def set_params(flat: Tensor) -> None:
+        with torch.no_grad():
+            for p, value in zip(params, _group_unflat(flat, params), strict=True):
+                p.copy_(value)
+
+    with torch.no_grad():
+        old_dist = dist_fn(policy, batch)
+    _check_shapes(old_dist, actions, advantages=advantages, old_log_probs=old_log_probs, mask=mask)
+    if old_dist.batch_shape[-1] != groups:
+        raise ValueError(
+            f"grouped_trpo_step: the batch shape {tuple(old_dist.batch_shape)} must end with the "
+            f"{groups} groups"
+        )
+
+    def surrogates(dist: Distribution) -> Tensor:  # (G,)
+        ratio = torch.exp(dist.log_prob(actions) - old_log_probs)
+        return _group_means(ratio * advantages, mask)
+
+    def kls(dist: Distribution) -> Tensor:  # (G,)
+        return _group_means(kl_divergence(old_dist, dist), mask)
+
+    surrogate = surrogates(dist_fn(policy, batch))
+    g = _group_grad(surrogate.sum(), params)  # (G, P_g)
+    before = surrogate.detach()
+    before_list = before.tolist()
+    grad_norm = g.norm(dim=1)  # (G,)
+    status = ["pending"] * groups
+    for j in range(groups):
+        if not math.isfinite(before_list[j]):
+            status[j] = "non_finite_surrogate"
+        elif not math.isfinite(grad_norm[j].item()):
+            status[j] = "non_finite_gradient"
+        elif grad_norm[j].item() == 0.0:
+            status[j] = "zero_gradient"
+    live = torch.tensor([s == "pending" for s in status])
+    g = torch.where(live[:, None], g, 0.0)
+
+    if config.fvp == "autograd":
+        fvp = _grouped_fvp(kls(dist_fn(policy, batch)).sum(), params, config.cg_damping)
+    else:
+        fvp = _grouped_fd_fvp(lambda: kls(dist_fn(policy, batch)).sum(), params, config)
+    unit = g / torch.where(live, grad_norm, 1.0)[:, None]
+    s = grouped_conjugate_gradient(fvp, unit, config.cg_iters)  # (G, P_g)
+    sFs = (s * fvp(s)).sum(dim=1)
+    del fvp  # frees the double-backprop graph before the line search
+    for j in range(groups):
+        if status[j] == "pending" and not (math.isfinite(sFs[j].item()) and sFs[j].item() > 0):
+            status[j] = "non_finite_step"
+    live = torch.tensor([st == "pending" for st in status])
+    scale = torch.where(live, torch.sqrt(2.0 * config.max_kl / torch.where(live, sFs, 1.0)), 0.0)
+    full_step = scale[:, None] * s  # (G, P_g)
+
+    # Line search: every pending group tries its next shorter point each round.
+    accepted_step = torch.zeros_like(full_step)
+    kl_final = torch.zeros(groups, dtype=theta_old.dtype)
+    after = before.clone()
+    backtracks = [0] * groups
+    for k in range(config.max_backtracks + 1):
+        pending = torch.tensor([st == "pending" for st in status])
+        if not pending.any():
+            break
+        trial = torch.where(pending[:, None], config.backtrack_ratio**k * full_step, accepted_step)
+        set_params(theta_old + trial)
+        with torch.no_grad():
+            try:
+                dist = dist_fn(policy, batch)
+                cand_surr, cand_kl = surrogates(dist), kls(dist)
+            except ValueError:
+                continue
+        for j in torch.nonzero(pending).flatten().tolist():
+            sj, kj = cand_surr[j].item(), cand_kl[j].item()
+            ok = math.isfinite(sj) and math.isfinite(kj)
+            if ok and sj > before_list[j] and kj <= config.max_kl:
+                status[j], backtracks[j] = "accepted", k
+                accepted_step[j], kl_final[j], after[j] = trial[j], kj, sj
+    for j, st in enumerate(status):
+        if st == "pending":
+            status[j], backtracks[j] = "line_search_failed", config.max_backtracks
+    set_params(theta_old + accepted_step)
+    kl_list = kl_final.tolist()
+    improvement = (after - before).tolist()
+    return {
+        "kl": kl_list,
+        "improvement": improvement,
+        "backtracks": backtracks,
+        "step_accepted": [st == "accepted" for st in status],
+        "status": status,
+        "kl_mean": float(sum(kl_list) / groups),
+        "kl_max": float(max(kl_list)),
+        "improvement_mean": float(sum(improvement) / groups),
+        "accepted": sum(st == "accepted" for st in status),
+    }

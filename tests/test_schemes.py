@@ -1,0 +1,182 @@
+"""Training schemes: per-agent weights of the concurrent policy, the centralized factored
+policy, and every scheme / policy type learning a probe task to its known optimum."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import pytest
+import torch
+
+import madrl_fast as mf
+from madrl_fast import train
+from madrl_fast.nets import make_policy
+from madrl_fast.schemes import (
+    ConcurrentPolicy,
+    build_scheme_policy,
+    joint_observation,
+    rollout_steps,
+)
+from madrl_fast.train import TrainConfig
+from tests.probe_env import PROBE_ENTRY
+
+OBS = gym.spaces.Box(-1.0, 1.0, (5,))
+DISCRETE, BOX = gym.spaces.Discrete(4), gym.spaces.Box(-1.0, 1.0, (2,))
+
+
+@pytest.fixture
+def probe(monkeypatch):
+    monkeypatch.setitem(mf.REGISTRY, "probe", PROBE_ENTRY)
+
+
+# ------------------------------------------------------------------------------------------------
+# the policies
+
+
+@pytest.mark.parametrize("action_space", [DISCRETE, BOX])
+def test_concurrent_policy_is_each_agents_own_network(action_space):
+    torch.manual_seed(0)
+    bases = [make_policy("mlp", OBS, action_space, hidden=(8,)) for _ in range(3)]
+    policy = ConcurrentPolicy(bases, OBS.shape)
+    obs = torch.randn(7, 2, 3, 5)
+    dist = policy(obs)
+    assert dist.batch_shape == (7, 2, 3)
+    for j, base in enumerate(bases):
+        expected = base(obs[:, :, j])
+        actions = expected.sample()
+        got = dist.log_prob(torch.stack([actions] * 3, dim=2))[:, :, j]
+        torch.testing.assert_close(got, expected.log_prob(actions))
+    # Agent j's gradient reaches only agent j's slice of the stacked weights.
+    dist.log_prob(dist.sample())[:, :, 1].sum().backward()
+    for p in policy.parameters():
+        assert p.grad[0].abs().sum() == 0 and p.grad[2].abs().sum() == 0
+        assert p.grad[1].abs().sum() > 0 or p.dim() == 2 and p.shape[1] == 2  # log-std of Box
+
+
+def test_concurrent_gru_matches_per_agent_sequences():
+    torch.manual_seed(1)
+    bases = [make_policy("gru", OBS, DISCRETE, feature_hidden=(8,)) for _ in range(2)]
+    policy = ConcurrentPolicy(bases, OBS.shape)
+    T, E = 6, 3
+    obs = torch.randn(T, E, 2, 5)
+    prev = torch.randint(0, 4, (T, E, 2))
+    starts = torch.rand(T, E, 2) < 0.3
+    h0 = torch.randn(E, 2, 32)
+    dist, h = policy(obs, prev, starts, h0, return_state=True)
+    for j, base in enumerate(bases):
+        d_j, h_j = base(obs[:, :, j], prev[:, :, j], starts[:, :, j], h0[:, j], return_state=True)
+        torch.testing.assert_close(dist.logits[:, :, j], d_j.logits)
+        torch.testing.assert_close(h[:, j], h_j)
+
+
+@pytest.mark.parametrize("action_space", [DISCRETE, BOX])
+def test_centralized_policy_factors_over_agents(action_space):
+    torch.manual_seed(2)
+    policy = build_scheme_policy("centralized", "mlp", OBS, action_space, 3, (8,))
+    obs = torch.randn(4, 3, 5)
+    dist = policy(obs)
+    assert dist.batch_shape == (4, 3)
+    # Every agent's head sees the joint observation: changing agent 2's obs moves agent 0's.
+    other = obs.clone()
+    other[:, 2] += 1.0
+    a0 = dist.sample()
+    assert not torch.allclose(dist.log_prob(a0)[:, 0], policy(other).log_prob(a0)[:, 0])
+
+
+def test_joint_observation_layouts():
+    vec = torch.arange(2 * 3 * 4.0).reshape(2, 3, 4)  # (E, A, d)
+    assert torch.equal(joint_observation(vec, (4,)), vec.reshape(2, 12))
+    img = torch.randn(2, 3, 5, 5, 2)  # (E, A, H, W, C)
+    joint = joint_observation(img, (5, 5, 2))
+    assert joint.shape == (2, 5, 5, 6)
+    assert torch.equal(joint[:, :, :, 2:4], img[:, 1])  # agent 1's channels
+
+
+def test_batch_accounting_per_scheme():
+    assert rollout_steps("shared", 24000, 16, 8) == 188  # agent-steps
+    assert rollout_steps("concurrent", 24000, 16, 8) == 1500  # env-steps
+    assert rollout_steps("centralized", 24000, 16, 8) == 1500
+
+
+def test_bad_scheme_arguments():
+    with pytest.raises(ValueError, match="scheme"):
+        build_scheme_policy("pooled", "mlp", OBS, DISCRETE, 2)
+    with pytest.raises(ValueError, match="centralized"):
+        build_scheme_policy("centralized", "gru", OBS, DISCRETE, 2)
+    with pytest.raises(ValueError, match="n_agents"):
+        build_scheme_policy("shared", "mlp", OBS, DISCRETE, 0)
+    with pytest.raises(ValueError, match="agents"):
+        build_scheme_policy("concurrent", "mlp", OBS, DISCRETE, 3)(torch.randn(4, 2, 5))
+    with pytest.raises(ValueError, match="centralized"):
+        TrainConfig(scheme="centralized", policy="gru")
+
+
+# ------------------------------------------------------------------------------------------------
+# learning the probe tasks
+
+
+def _probe_run(tmp_path, capsys, scheme: str, policy: str, options: dict, **kw: Any) -> dict:
+    settings: dict[str, Any] = dict(
+        env="probe",
+        env_options=options,
+        scheme=scheme,
+        policy=policy,
+        num_envs=16,
+        batch_size=512,
+        iterations=30,
+        max_kl=0.05,
+        gamma=0.9,
+        gae_lambda=0.95,
+        hidden=(32,),
+        eval_episodes=32,
+        eval_deterministic=True,
+        log_every=10**6,
+        progress=False,
+        torch_threads=1,  # small nets: thread hand-offs cost more than they save
+        run_dir=str(tmp_path / "run"),
+    )
+    settings.update(kw)
+    result = train.train(TrainConfig(**settings))
+    capsys.readouterr()
+    return result
+
+
+@pytest.mark.parametrize(
+    "scheme, policy, options",
+    [
+        ("shared", "mlp", {}),
+        ("concurrent", "mlp", {}),
+        ("centralized", "mlp", {}),
+        ("shared", "cnn", {"image": True}),
+        ("shared", "mlp", {"continuous": True}),
+        ("concurrent", "mlp", {"continuous": True}),
+        ("centralized", "mlp", {"continuous": True}),
+        ("shared", "gru", {"memory": True}),
+    ],
+)
+def test_scheme_and_policy_learn_the_probe_optimum(
+    probe, tmp_path, capsys, scheme, policy, options
+):
+    # 2 agents x 4 steps, reward 1 per correct step: optimum 8 (memory: the 3 later steps, 6).
+    optimum = 2 * (3 if options.get("memory") else 4)
+    result = _probe_run(tmp_path, capsys, scheme, policy, options)
+    ret = result["eval"]["mean_return"]
+    random_ret = result["eval"]["random"]["mean_return"]
+    assert ret >= 0.9 * optimum, (ret, random_ret)
+    assert random_ret < 0.6 * optimum  # the probe is not solved by chance
+
+
+def test_concurrent_gru_learns_the_memory_probe(probe, tmp_path, capsys):
+    # Also covers the grouped TRPO step's finite-difference Fisher-vector products.
+    result = _probe_run(
+        tmp_path, capsys, "concurrent", "gru", {"memory": True}, batch_size=128, iterations=12,
+        max_kl=0.1, num_envs=8, fvp="finite_difference",
+    )  # fmt: skip
+    assert result["eval"]["mean_return"] >= 0.9 * 6
+
+
+def test_memory_probe_defeats_a_feed_forward_policy(probe, tmp_path, capsys):
+    # The control of the GRU case: without memory the later steps are guesses (1/3 correct).
+    result = _probe_run(tmp_path, capsys, "shared", "mlp", {"memory": True})
+    assert result["eval"]["mean_return"] < 0.6 * 6
