@@ -47,6 +47,9 @@ pose), or when the torso height leaves ``[healthy_z_min, healthy_z_max]`` = [0.2
 truncates after ``max_cycles`` steps.  Reset: ``qpos = qpos0 + U(−0.1, 0.1)`` per coordinate
 (quaternion included, as REF), ``qvel = 0.1 · N(0, 1)``.
 
+REF's ``ts``, ``integrator`` and ``reward_mech`` arguments, which it ignored (spec 4.1, 7.6), are
+not offered: the model fixes 0.02 s and RK4, and every leg always gets the team reward.
+
 Randomness (reset and observation noise) comes from :class:`~madrl_fast.envs.counter_rng.
 CounterRng`, one stream per env keyed by ``(seed, env)``: results do not depend on
 ``num_threads`` (MuJoCo's batch is bit-identical at any thread count) nor on the other envs.
@@ -54,7 +57,6 @@ CounterRng`, one stream per env keyed by ``(seed, env)``: results do not depend 
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -399,7 +401,3 @@ class MultiAntEnv(VecEnv):
         self._return[index] = 0.0
         self._observe(rows)
         return self._obs[index]
-
-    @property
-    def config_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self.config)
