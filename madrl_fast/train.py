@@ -29,15 +29,17 @@ bit-for-bit like an uninterrupted one.
 
 Run directory:
 
-================  ===========================================================================
-``config.json``   the ``TrainConfig`` fields, plus ``"resolved"`` (env config, rollout sizes)
-``metrics.csv``   one row per iteration (see ``METRIC_FIELDS``)
-``checkpoint.pt`` policy, baseline, counters, torch RNG state, env replay log (written
-                  atomically: temp file in the same directory, fsync, ``os.replace``)
-``eval.json``     ``evaluate.evaluate_all`` of the final policy (global return)
-``tensorboard/``  TensorBoard event files: every metric per iteration, the final evaluation
-``learning_curve.png``  global return against agent-steps and wall time (written at the end)
-================  ===========================================================================
+======================  =====================================================================
+``config.json``         the ``TrainConfig`` fields, plus ``"resolved"`` (env config, sizes)
+``metrics.csv``         one row per iteration (see ``METRIC_FIELDS``)
+``checkpoint.pt``       policy, baseline, counters, torch RNG state, env replay log, the
+                        recurrent actor's carried state (written atomically: temp file in
+                        the same directory, fsync, ``os.replace``)
+``eval.json``           ``evaluate.evaluate_all`` of the final policy (global return)
+``tensorboard/``        TensorBoard event files: every metric per iteration, the evaluation
+``learning_curve.png``  global return against agent-steps and wall time (at the end of the
+                        run, also when the time budget stops it)
+======================  =====================================================================
 """
 
 from __future__ import annotations

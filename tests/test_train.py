@@ -236,6 +236,7 @@ def test_time_budget_stops_early_and_still_evaluates(tmp_path, capsys):
     checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
     assert checkpoint["iteration"] == result["iteration"]
     assert len(read_metrics(run_dir / "metrics.csv")) == result["iteration"]
+    assert (run_dir / "learning_curve.png").stat().st_size > 0  # also on a budget stop
 
 
 # ------------------------------------------------------------------------------------------------
