@@ -240,16 +240,23 @@ def seed_for(seed: int, *keys: int) -> int:
 
 
 def make_env(config: TrainConfig, num_envs: int, seed: int = 0) -> Any:
-    """The task's VecEnv with the training reward mix (``reward`` -> ``local_ratio``)."""
+    """The task's VecEnv with the training reward mix (``reward`` -> ``local_ratio``, for the
+    tasks that have one)."""
     options = dict(config.env_options)
     if "local_ratio" in options or "shared_reward" in options:
         raise ValueError("set the training reward with TrainConfig.reward, not env_options")
-    options["local_ratio"] = 1.0 if config.reward == "local" else 0.0
     if config.preset is not None:
         options["preset"] = config.preset
-    return mf.make(
-        config.env, num_envs=num_envs, seed=seed, num_threads=config.num_threads, **options
-    )
+    runtime = dict(num_envs=num_envs, seed=seed, num_threads=config.num_threads)
+    try:
+        local_ratio = 1.0 if config.reward == "local" else 0.0
+        return mf.make(config.env, **runtime, **options, local_ratio=local_ratio)
+    except TypeError as e:
+        # A task without the option gives every agent the same team reward (Multi-Ant, spec
+        # 4.4), so "local" and "global" are the same there.
+        if "unknown" not in str(e) or "'local_ratio'" not in str(e):
+            raise
+    return mf.make(config.env, **runtime, **options)
 
 
 def build_policy(config: TrainConfig, env: Any) -> nn.Module:

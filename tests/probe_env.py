@@ -136,3 +136,20 @@ class ProbeEnv:
             return np.ascontiguousarray(image, np.float32)
         flag = np.repeat(shown[:, None, None], A, axis=1).astype(np.float64)
         return np.concatenate([cue, agent, flag], axis=-1).astype(np.float32)
+
+
+@dataclasses.dataclass
+class TeamProbeConfig:
+    n_agents: int = 2
+    max_cycles: int = 4
+
+
+class TeamRewardProbeEnv(ProbeEnv):
+    """A probe without a ``local_ratio`` option (every agent gets the team reward, like Multi-Ant):
+    its options are validated as the real envs do, so passing ``local_ratio`` is an error."""
+
+    def __init__(self, num_envs: int = 1, seed: int = 0, num_threads: int = 1, **options):
+        from madrl_fast.envs.base import apply_overrides
+
+        cfg = apply_overrides(TeamProbeConfig(), options, "team probe")
+        super().__init__(num_envs, seed, num_threads, **dataclasses.asdict(cfg), local_ratio=0.0)

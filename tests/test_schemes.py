@@ -180,3 +180,11 @@ def test_memory_probe_defeats_a_feed_forward_policy(probe, tmp_path, capsys):
     # The control of the GRU case: without memory the later steps are guesses (1/3 correct).
     result = _probe_run(tmp_path, capsys, "shared", "mlp", {"memory": True})
     assert result["eval"]["mean_return"] < 0.6 * 6
+
+
+def test_trainer_runs_a_task_without_a_reward_mix(monkeypatch, tmp_path, capsys):
+    monkeypatch.setitem(mf.REGISTRY, "team", "tests.probe_env:TeamRewardProbeEnv")
+    result = _probe_run(tmp_path, capsys, "shared", "mlp", {}, env="team", iterations=2)
+    assert result["iteration"] == 2
+    with pytest.raises(TypeError, match="unknown team probe option"):
+        _probe_run(tmp_path / "bad", capsys, "shared", "mlp", {"colour": 1}, env="team")
