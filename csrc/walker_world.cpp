@@ -288,6 +288,10 @@ void WalkerWorld::BuildWalker(int i, double x, double y, double push) {
     hip.localAnchorB.Set(0.0f, static_cast<float>(kLegH / 2));
     hip.enableMotor = hip.enableLimit = true;
     hip.maxMotorTorque = static_cast<float>(kMotorTorque);
+    // REF's joint definition (pybox2d, given both bodies) records their angle difference as
+    // the reference angle: the hip angle, its limits and observation 4 / 9 count from the
+    // as-built tilt (0 at reset).  The knee's two segments share the tilt, so its reference is 0.
+    hip.referenceAngle = static_cast<float>(tilt);
     hip.lowerAngle = -0.8f;
     hip.upperAngle = 1.1f;
     b2RevoluteJointDef knee;

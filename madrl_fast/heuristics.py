@@ -128,6 +128,14 @@ class MultiwalkerHeuristic:
     The phase, moving leg and supporting-knee target persist between calls per row;
     ``reset(mask)`` restarts the rows of envs whose episode ended.  ``ref_stateless=True``
     reproduces REF: every call starts over in *stay on one leg* with leg 0 moving.
+
+    In the ``paper`` preset the persistent controller does not walk: REF's zero-action reset
+    step leaves each walker crouched on both feet, so the first call goes straight to *push off*
+    without a swing, and the supporting knee's motor cannot straighten the loaded knee; the
+    legs swap with the new supporting foot ahead of the hip, *stay on one leg* waits for that
+    hip to drop below 0.1, and the walker tips backwards.  REF's engine (Box2D 2.3) lets that
+    knee overshoot its upper limit in the first step, which throws its walkers forward; Box2D
+    2.4 keeps the spec's limits.  ``ref_stateless=True`` carries the package forward there.
     """
 
     STAY, PUT_DOWN, PUSH_OFF = range(3)

@@ -245,6 +245,21 @@ def test_joints_stay_within_limits(preset: str, policy: str) -> None:
                 assert (knee_angle > -1.6 - tol).all() and (knee_angle < -0.1 + tol).all()
 
 
+def test_joint_angles_count_from_the_as_built_pose() -> None:
+    # REF builds the legs tilted -0.05 / +0.05 and its joint definition takes the bodies' angle
+    # difference as the reference angle, so at reset (MNT: no physics step) every hip reads 0,
+    # not the tilt, and every knee reads angle 0 (+1 shifted).  Measured from the hull instead,
+    # the hips read -0.05 / +0.05, the limits shift by the tilt, and the gait controller's
+    # "supporting hip < 0.1" switch fires 0.05 rad early on one leg and late on the other.
+    with mf.make("multiwalker", preset="pettingzoo") as env:
+        obs, _ = env.reset(seed=0)
+        s = env.get_state(0)
+    np.testing.assert_allclose(s.legs[:, [0, 1], 2], -0.05, atol=1e-6)  # leg 0 built at -0.05
+    np.testing.assert_allclose(s.legs[:, [2, 3], 2], 0.05, atol=1e-6)
+    np.testing.assert_allclose(obs[0][:, [HIP0, HIP1]], 0.0, atol=1e-6)
+    np.testing.assert_allclose(obs[0][:, [KNEE0, KNEE1]], 1.0, atol=1e-6)
+
+
 def test_lidar_sees_ground_or_own_leg_by_collision_filter() -> None:
     # At reset on the flat start: REF filtering reports only the terrain (ray 0 straight
     # down from the hull at 2 leg heights above it); MNT's default categories let the ray

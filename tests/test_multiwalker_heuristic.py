@@ -89,10 +89,12 @@ def test_heuristic_beats_random_in_the_pettingzoo_preset() -> None:
 
 
 # In the paper preset the -100 per fallen walker dominates the return and every walker falls
-# sooner or later, so neither controller's return is clearly above random's there (see the
-# README figures); what the gait does achieve is carrying the package forward.  The persistent
-# gait stalls and topples after REF's zero-action reset step in that preset, so the paper case
-# runs REF's own stateless controller.
+# sooner or later, so neither controller's return is clearly above random's there; what REF's
+# stateless gait does achieve is carrying the package forward.  The persistent gait walks
+# backwards there, and that is the physics, not a kernel bug: REF's zero-action reset step
+# leaves each walker crouched on both feet, the controller's first call goes straight to "push
+# off", and the supporting knee's motor (~33 N m) cannot straighten the loaded knee, so no step
+# is taken (see test_persistent_gait_after_the_reset_step below).
 @pytest.mark.parametrize(
     "preset, options",
     [("pettingzoo", {}), ("paper", dict(ref_stateless=True))],
@@ -102,3 +104,25 @@ def test_heuristic_moves_the_package_forward(preset: str, options: dict) -> None
         heur = evaluate(env, make_policy(env, **options), 32)
         rand = evaluate(env, RandomPolicy(env, seed=1), 32)
     assert heur[2] > 0.5 and heur[2] > rand[2] + 0.5, (heur, rand)
+
+
+def test_persistent_gait_after_the_reset_step() -> None:
+    # Paper preset, REF's reset: one zero-action step leaves every walker on both feet, knees
+    # bent (-0.14 rad) under the hull and the package; the supporting hip (leg 1) is within
+    # 0.1 of its as-built pose.  The first call therefore runs stay -> put down -> push off at
+    # once and commands the supporting knee to straighten (a positive knee-1 action), but the
+    # loaded knee folds further instead (mostly to about -0.88 rad, as with no torque at all)
+    # and the limit holds.  Box2D 2.3 (multiwalker_v9 given the same zero step and action)
+    # instead lets that knee overshoot its -0.1 upper limit, to +0.25 ... +0.74 rad in 23 of 24
+    # walkers, which is what gives REF's walkers their first step forward.
+    with mf.make("multiwalker", num_envs=4, preset="paper") as env:
+        obs, _ = env.reset(seed=0)
+        assert (obs[..., [8, 13]] == 1).all()  # both lower legs on the ground
+        assert (obs[..., 9] < 0.1).all() and (np.abs(obs[..., [6, 11]] - 0.86) < 0.02).all()
+        policy = MultiwalkerHeuristic(4, 2)
+        action = policy(obs)
+        assert (policy.phase == MultiwalkerHeuristic.PUSH_OFF).all()
+        assert (action[..., 3] > 0.3).all() and (action[..., 1] == -1).all()
+        after, *_ = env.step(action)
+    knee1 = after[..., 11] - 1.0
+    assert (knee1 < -0.3).all() and (knee1 < -0.8).mean() > 0.5, knee1

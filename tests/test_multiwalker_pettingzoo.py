@@ -123,6 +123,35 @@ def test_render_and_bad_arguments():
         mf.pettingzoo_env("multiwalker", colour="red")
 
 
+# -- initial pose against multiwalker_v9 ------------------------------------------------------
+#
+# Before any motor acts, the two engines agree to float precision: the reset observation (MNT)
+# and the observation after one zero-action step (REF's reset) match multiwalker_v9's with the
+# noise off, up to the initial push (a U(-5, 5) N force for one step: below 0.01 in every value).
+# The walker body values 0-13 are compared; the lidar is left out (the terrain past the flat
+# start is random and the streams differ).
+
+
+def v9_observation(n_walkers: int, zero_steps: int) -> np.ndarray:
+    multiwalker_v9 = pytest.importorskip("pettingzoo.sisl.multiwalker_v9")
+    env = multiwalker_v9.parallel_env(n_walkers=n_walkers, position_noise=0.0, angle_noise=0.0)
+    obs, _ = env.reset(seed=0)
+    for _ in range(zero_steps):
+        obs, *_ = env.step({a: np.zeros(4, np.float32) for a in env.agents})
+    out = np.stack([obs[a] for a in env.possible_agents])
+    env.close()
+    return out
+
+
+@pytest.mark.parametrize("preset, n, zero_steps", [("pettingzoo", 3, 0), ("paper", 2, 1)])
+def test_initial_pose_matches_multiwalker_v9(preset: str, n: int, zero_steps: int) -> None:
+    theirs = v9_observation(n, zero_steps)
+    with mf.make("multiwalker", preset=preset, position_noise=0.0, angle_noise=0.0) as env:
+        ours, _ = env.reset(seed=0)
+    np.testing.assert_allclose(ours[0, :, :14], theirs[:, :14], rtol=0, atol=0.01)
+    np.testing.assert_allclose(ours[0, :, 24:31], theirs[:, 24:31], rtol=0, atol=0.01)
+
+
 # -- statistical comparison with multiwalker_v9 -----------------------------------------------
 #
 # Exact lockstep is impossible (Box2D 2.3 against 2.4, other random streams), so the

@@ -19,6 +19,7 @@ Observation of walker ``i`` (31 values, then the id; the length does not depend 
  1           2 · hull angular velocity / 50
  2, 3        0.3 · v_x · 20 / 50,  0.3 · v_y · 13.33 / 50
  4 … 8       hip0 angle, hip0 speed / 4, knee0 angle + 1, knee0 speed / 6, lower leg 0 contact
+             (joint angles count from the as-built pose, as REF's: hips 0, knees 0 at reset)
  9 … 13      the same for leg 1
  14 … 23     10 lidar fractions (1 = nothing within 5.33 m), ray 0 down, ray 9 at 1.35 rad
  24, 25      left neighbour's hull minus this hull, / package length, + N(0, position_noise)
