@@ -75,7 +75,6 @@ from madrl_fast import _native
 from madrl_fast._native import ffi, lib
 from madrl_fast.envs import render
 from madrl_fast.envs.base import (
-    VecEnv,
     apply_overrides,
     check_bools,
     check_float,
@@ -83,6 +82,7 @@ from madrl_fast.envs.base import (
     check_runtime,
     config_struct,
 )
+from madrl_fast.envs.native_env import NativeVecEnv
 
 ACTION_DIM = 4
 N_LIDAR = 10
@@ -265,12 +265,13 @@ class MultiwalkerProfile:
         return (self.env_s - box2d) / self.env_s if self.env_s > 0 else 0.0
 
 
-class MultiwalkerEnv(VecEnv):
+class MultiwalkerEnv(NativeVecEnv):
     """``num_envs`` Multi-Walker envs stepped in one native call; see the module docstring."""
 
+    kernel = "multiwalker"
     agent_prefix = "walker"
     noop_action = np.zeros(ACTION_DIM, np.float32)
-    metadata = {**VecEnv.metadata, "render_fps": 50}
+    metadata = {**NativeVecEnv.metadata, "render_fps": 50}
 
     def __init__(
         self,
@@ -281,16 +282,11 @@ class MultiwalkerEnv(VecEnv):
         **options: Any,
     ) -> None:
         super().__init__()
-        self._closed = True  # until the handle exists
         check_runtime(num_envs, num_threads, seed)
         self.config = cfg = resolve_config(preset, **options)
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_walkers, num_threads
-        self._struct = to_struct(cfg, num_envs, num_threads, seed)
-        handle = ffi.new("MadrlMultiwalker **")
-        _native.check(lib.madrl_multiwalker_create(self._struct, handle))
-        self._handle = handle[0]
-        self._closed = False
+        self._open(to_struct(cfg, num_envs, num_threads, seed))
         self.obs_shape = (cfg.obs_dim,)
         self.terrain_length = cfg.resolved_terrain_length
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32)
@@ -311,27 +307,13 @@ class MultiwalkerEnv(VecEnv):
         self._actions = np.zeros((self.num_envs, self.num_agents, ACTION_DIM), np.float32)
         self._actions_ptr = _native.pointer(self._actions)
 
-    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
-        _native.check(
-            lib.madrl_multiwalker_reset(
-                self._handle, int(seed is not None), seed or 0, self._obs_ptr
-            )
-        )
-        return self._obs, {}
-
     def _step(self, actions: Any) -> tuple:
         """``actions``: floats ``(num_envs, n_walkers, 4)``, finite."""
-        self._continuous_actions(actions, self._actions)
-        _native.check(lib.madrl_multiwalker_step(self._handle, self._actions_ptr, self._out))
-        return self._step_result()
+        return self._step_continuous(actions)
 
     def _render(self, index: int) -> np.ndarray:
         self._frame += 1
         return render.multiwalker_frame(self.get_state(index), ray=self._frame % N_LIDAR)
-
-    def _close(self) -> None:
-        lib.madrl_multiwalker_destroy(self._handle)
-        self._handle = ffi.NULL
 
     # -- state and profiling -------------------------------------------------------------------
     def get_state(self, index: int = 0) -> MultiwalkerState:

@@ -59,7 +59,6 @@ from madrl_fast import _native
 from madrl_fast._native import ffi, lib
 from madrl_fast.envs import render
 from madrl_fast.envs.base import (
-    VecEnv,
     apply_overrides,
     check_bools,
     check_float,
@@ -67,6 +66,7 @@ from madrl_fast.envs.base import (
     check_runtime,
     config_struct,
 )
+from madrl_fast.envs.native_env import NativeVecEnv
 
 NUM_ACTIONS = 5
 MAP_KINDS = {
@@ -292,12 +292,13 @@ class PursuitState:
     step: int = 0
 
 
-class PursuitEnv(VecEnv):
+class PursuitEnv(NativeVecEnv):
     """``num_envs`` Pursuit envs stepped in one native call; see the module docstring."""
 
+    kernel = "pursuit"
     agent_prefix = "pursuer"  # PettingZoo agent names: pursuer_0, pursuer_1, ...
     noop_action = 4  # stay: what the PettingZoo adapter plays for agents given no action
-    metadata = {**VecEnv.metadata, "render_fps": 5}
+    metadata = {**NativeVecEnv.metadata, "render_fps": 5}
 
     def __init__(
         self,
@@ -309,18 +310,13 @@ class PursuitEnv(VecEnv):
         **options: Any,
     ) -> None:
         super().__init__()
-        self._closed = True  # until the handle exists
         check_runtime(num_envs, num_threads, seed)
         self.config, user_map = resolve_config(preset, obstacle_map, **options)
         self.preset = preset
         cfg = self.config
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
-        self._struct = to_struct(cfg, num_envs, num_threads, seed)
-        handle = ffi.new("MadrlPursuit **")
         map_ptr = _native.pointer(user_map) if user_map is not None else ffi.NULL
-        _native.check(lib.madrl_pursuit_create(self._struct, map_ptr, handle))
-        self._handle = handle[0]
-        self._closed = False
+        self._open(to_struct(cfg, num_envs, num_threads, seed), map_ptr)
 
         high = max(max(cfg.n_pursuers, cfg.n_evaders) / cfg.layer_norm, cfg.obstacle_value, 1.0)
         self.obs_shape = cfg.obs_shape
@@ -340,12 +336,6 @@ class PursuitEnv(VecEnv):
         self._evader_ptr = _native.pointer(self._evader_actions)
 
     # -- VecEnv hooks ------------------------------------------------------------------------
-    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
-        _native.check(
-            lib.madrl_pursuit_reset(self._handle, int(seed is not None), seed or 0, self._obs_ptr)
-        )
-        return self._obs, {}
-
     def step(self, actions: Any, evader_actions: Any = None) -> tuple:
         """Steps every env.
 
@@ -365,9 +355,7 @@ class PursuitEnv(VecEnv):
             evader_ptr = self._evader_ptr
         elif evader_actions is not None:
             raise ValueError("evader_actions is only accepted when external_evaders is set")
-        _native.check(
-            lib.madrl_pursuit_step(self._handle, self._actions_ptr, evader_ptr, self._out)
-        )
+        _native.check(self._c_step(self._handle, self._actions_ptr, evader_ptr, self._out))
         return self._step_result()
 
     def _render(self, index: int) -> np.ndarray:
@@ -375,10 +363,6 @@ class PursuitEnv(VecEnv):
         return render.pursuit_frame(
             s.obstacles, s.pursuer_xy, s.evader_xy[s.evader_alive], self.config.obs_range
         )
-
-    def _close(self) -> None:
-        lib.madrl_pursuit_destroy(self._handle)
-        self._handle = ffi.NULL
 
     # -- state access --------------------------------------------------------------------------
     def get_state(self, index: int = 0) -> PursuitState:

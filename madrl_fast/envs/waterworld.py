@@ -47,10 +47,9 @@ import gymnasium as gym
 import numpy as np
 
 from madrl_fast import _native
-from madrl_fast._native import ffi, lib
+from madrl_fast._native import lib
 from madrl_fast.envs import render
 from madrl_fast.envs.base import (
-    VecEnv,
     apply_overrides,
     check_bools,
     check_float,
@@ -58,6 +57,7 @@ from madrl_fast.envs.base import (
     check_runtime,
     config_struct,
 )
+from madrl_fast.envs.native_env import NativeVecEnv
 
 ACTION_DIM = 2
 
@@ -197,13 +197,14 @@ STATE_ARRAYS = (
 )
 
 
-class WaterworldEnv(VecEnv):
+class WaterworldEnv(NativeVecEnv):
     """``num_envs`` Waterworld envs stepped in one native call; see the module docstring."""
 
+    kernel = "waterworld"
     agent_prefix = "pursuer"
     noop_action = np.zeros(ACTION_DIM, np.float32)
     adapter_preset = "paper"
-    metadata = {**VecEnv.metadata, "render_fps": 15}
+    metadata = {**NativeVecEnv.metadata, "render_fps": 15}
 
     def __init__(
         self,
@@ -214,16 +215,11 @@ class WaterworldEnv(VecEnv):
         **options: Any,
     ) -> None:
         super().__init__()
-        self._closed = True  # until the handle exists
         check_runtime(num_envs, num_threads, seed)
         self.config = cfg = resolve_config(preset, **options)
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
-        self._struct = to_struct(cfg, num_envs, num_threads, seed)
-        handle = ffi.new("MadrlWaterworld **")
-        _native.check(lib.madrl_waterworld_create(self._struct, handle))
-        self._handle = handle[0]
-        self._closed = False
+        self._open(to_struct(cfg, num_envs, num_threads, seed))
         self.obs_shape = (cfg.obs_dim,)
         # REF declares +-10 (distances and speeds stay far inside); the id column reaches n.
         high = float(max(10, cfg.n_pursuers))
@@ -240,19 +236,9 @@ class WaterworldEnv(VecEnv):
         self._actions = np.zeros((self.num_envs, self.num_agents, ACTION_DIM), np.float32)
         self._actions_ptr = _native.pointer(self._actions)
 
-    def _reset(self, seed: int | None) -> tuple[np.ndarray, dict[str, Any]]:
-        _native.check(
-            lib.madrl_waterworld_reset(
-                self._handle, int(seed is not None), seed or 0, self._obs_ptr
-            )
-        )
-        return self._obs, {}
-
     def _step(self, actions: Any) -> tuple:
         """``actions``: floats ``(num_envs, n_pursuers, 2)``, finite."""
-        self._continuous_actions(actions, self._actions)
-        _native.check(lib.madrl_waterworld_step(self._handle, self._actions_ptr, self._out))
-        return self._step_result()
+        return self._step_continuous(actions)
 
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)
@@ -260,10 +246,6 @@ class WaterworldEnv(VecEnv):
         return render.waterworld_frame(
             s, cfg.radius, cfg.obstacle_radius, cfg.n_sensors, cfg.sensor_range
         )
-
-    def _close(self) -> None:
-        lib.madrl_waterworld_destroy(self._handle)
-        self._handle = ffi.NULL
 
     # -- state access --------------------------------------------------------------------------
     def _shapes(self) -> dict[str, tuple[int, ...]]:
