@@ -52,34 +52,48 @@ double HalfAngleBound(double w, double d2) {
   return std::min(t, kPi / 2);
 }
 
-// Cheap atan2 with error below 0.005 rad: only used to choose candidate rays, never as a value.
-// Its quadrant decisions are data-dependent coin flips that a branch predictor keeps getting
-// wrong, so with SSE2 they are masks (baseline x86-64 has no blend instruction).
-[[gnu::always_inline]] inline double RoughAtan2(double y, double x) {
+// Cheap atan2 with error below 0.004 rad: only used to choose candidate rays, never as a value.
+// The direction's "diamond angle" t = y / (|x| + |y|) (shifted to +-2 - t in the left half-plane)
+// runs monotonically from -2 to 2 as the angle runs from -pi to pi; a table of the angle at the
+// middle of each of kAngleCells equal pseudo-angle cells turns it into radians.  The angle
+// moves at most 2 radians per pseudo-angle unit, so the error is at most 4 / kAngleCells.
+// Branch-free with SSE2, as the quadrant decisions are coin flips to a branch predictor.
+constexpr int kAngleCells = 1024;
+
+const float* AngleTable() {
+  static const std::vector<float> table = [] {
+    std::vector<float> t(kAngleCells);
+    for (int i = 0; i < kAngleCells; ++i) {
+      const double pa = (i + 0.5) * (4.0 / kAngleCells) - 2.0;
+      const double y = std::fabs(pa) <= 1.0 ? pa : std::copysign(2.0, pa) - pa;
+      const double x = std::fabs(pa) <= 1.0 ? 1.0 - std::fabs(y) : std::fabs(y) - 1.0;
+      t[i] = static_cast<float>(std::atan2(y, x));
+    }
+    return t;
+  }();
+  return table.data();
+}
+
+[[gnu::always_inline]] inline double RoughAtan2(double y, double x, const float* table) {
+  constexpr double kCellsPerUnit = kAngleCells / 4.0;
 #if defined(__SSE2__)
   const __m128d sign = _mm_set_sd(-0.0), vx = _mm_set_sd(x), vy = _mm_set_sd(y);
-  const __m128d ax = _mm_andnot_pd(sign, vx), ay = _mm_andnot_pd(sign, vy);
-  const __m128d hi = _mm_max_sd(ax, ay);
-  if (_mm_cvtsd_f64(hi) == 0.0) return 0.0;
-  const __m128d z = _mm_div_sd(_mm_min_sd(ax, ay), hi);
-  const __m128d one = _mm_set_sd(1.0);
-  __m128d a = _mm_mul_sd(
-      z, _mm_add_sd(_mm_set_sd(kPi / 4), _mm_mul_sd(_mm_set_sd(0.273), _mm_sub_sd(one, z))));
-  auto blend = [](__m128d mask, __m128d t, __m128d f) {
-    return _mm_or_pd(_mm_and_pd(mask, t), _mm_andnot_pd(mask, f));
-  };
-  a = blend(_mm_cmpgt_sd(ay, ax), _mm_sub_sd(_mm_set_sd(kPi / 2), a), a);
-  a = blend(_mm_cmplt_sd(vx, _mm_setzero_pd()), _mm_sub_sd(_mm_set_sd(kPi), a), a);
-  a = blend(_mm_cmplt_sd(vy, _mm_setzero_pd()), _mm_xor_pd(a, sign), a);
-  return _mm_cvtsd_f64(a);
+  const __m128d l1 = _mm_add_sd(_mm_andnot_pd(sign, vx), _mm_andnot_pd(sign, vy));
+  if (_mm_cvtsd_f64(l1) == 0.0) return 0.0;
+  const __m128d t = _mm_div_sd(vy, l1);
+  const __m128d left = _mm_sub_sd(_mm_or_pd(_mm_and_pd(sign, vy), _mm_set_sd(2.0)), t);
+  const __m128d is_left = _mm_cmplt_sd(vx, _mm_setzero_pd());
+  const __m128d pa = _mm_or_pd(_mm_and_pd(is_left, left), _mm_andnot_pd(is_left, t));
+  const __m128d cell = _mm_min_sd(_mm_mul_sd(_mm_add_sd(pa, _mm_set_sd(2.0)),
+                                             _mm_set_sd(kCellsPerUnit)),
+                                  _mm_set_sd(kAngleCells - 1));
+  return table[_mm_cvttsd_si32(cell)];
 #else
-  const double ax = std::fabs(x), ay = std::fabs(y);
-  if (ax == 0.0 && ay == 0.0) return 0.0;
-  const double z = std::min(ax, ay) / std::max(ax, ay);
-  double a = z * (kPi / 4 + 0.273 * (1.0 - z));
-  if (ay > ax) a = kPi / 2 - a;
-  if (x < 0) a = kPi - a;
-  return y < 0 ? -a : a;
+  const double l1 = std::fabs(x) + std::fabs(y);
+  if (l1 == 0.0) return 0.0;
+  const double t = y / l1;
+  const double pa = x < 0.0 ? std::copysign(2.0, y) - t : t;
+  return table[static_cast<int>(std::min((pa + 2.0) * kCellsPerUnit, kAngleCells - 1.0))];
 #endif
 }
 
@@ -160,7 +174,7 @@ void Fill(double* out, int n, double value) {
 // relative to the pursuer, and index.
 struct Candidate {
   double dx, dy, d2, rel_vx, rel_vy;
-  int j;
+  double j;  // exact for any valid count, and blends like the other lanes
 };
 
 // The rays of one pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0,
@@ -172,8 +186,8 @@ struct RayFan {
 
 class RaySearch {
  public:
-  RaySearch(const SenseClass& c, const RayFan& fan, int k_rays, double* best_s, int* best_index,
-            double* best_speed)
+  RaySearch(const SenseClass& c, const RayFan& fan, int k_rays, double* best_s,
+            double* best_index, double* best_speed)
       : c_(c), ray_x_(fan.x.data()), ray_y_(fan.y.data()), k_rays_(k_rays), best_s_(best_s),
         best_index_(best_index), best_speed_(best_speed) {
     Fill(best_s, k_rays + 1, kUnseen);
@@ -189,7 +203,7 @@ class RaySearch {
   void OfferFar(const Candidate& o) {
     const int k_rays = k_rays_;
     const double rays_per_radian = k_rays / (2.0 * kPi);
-    const int kk = FloorInt(RoughAtan2(o.dy, o.dx) * rays_per_radian);  // in [-k/2 - 1, k/2]
+    const int kk = FloorInt(RoughAtan2(o.dy, o.dx, angles_) * rays_per_radian);  // in [-k/2 - 1, k/2]
     TestRays<2>(kk < 0 ? kk + k_rays : kk, o);
   }
 
@@ -199,15 +213,17 @@ class RaySearch {
     const double rays_per_radian = k_rays / (2.0 * kPi);
     int k0 = 0, k1 = k_rays - 1;
     if (o.d2 > c_.close_d2) {
-      const double theta = RoughAtan2(o.dy, o.dx);  // in [-pi, pi], so k0 >= -k_rays
+      const double theta = RoughAtan2(o.dy, o.dx, angles_);  // in [-pi, pi], so k0 >= -k_rays
       const double half = HalfAngleBound(c_.w, o.d2) + kAngleSlack;
       // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
       k0 = CeilInt((theta - half) * rays_per_radian);
       k1 = FloorInt((theta + half) * rays_per_radian);
       if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
     }
-    for (int kk = k0; kk <= k1; ++kk)
-      TestRays<1>(kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk), o);
+    // Two slots at a time: the last pair may take one ray past k1 (or the spare slot), which is
+    // harmless, as TestRays is the exact test and the interval only narrows the search.
+    for (int kk = k0; kk <= k1; kk += 2)
+      TestRays<2>(kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk), o);
   }
 
   void Offer(const Candidate& o) {
@@ -265,11 +281,9 @@ class RaySearch {
     const __m128d old_speed = load(best_speed_ + k);
     store(best_s_ + k, _mm_or_pd(_mm_and_pd(take, s), _mm_andnot_pd(take, best)));
     store(best_speed_ + k, _mm_or_pd(_mm_and_pd(take, speed), _mm_andnot_pd(take, old_speed)));
-    const int taken = _mm_movemask_pd(take);
-    for (int lane = 0; lane < kLanes; ++lane) {  // masked, as a branch here mispredicts
-      const int mask = -((taken >> lane) & 1);
-      best_index_[k + lane] ^= (best_index_[k + lane] ^ o.j) & mask;
-    }
+    const __m128d old_index = load(best_index_ + k);
+    store(best_index_ + k, _mm_or_pd(_mm_and_pd(take, _mm_set1_pd(o.j)),
+                                     _mm_andnot_pd(take, old_index)));
 #else
     for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
 #endif
@@ -291,9 +305,10 @@ class RaySearch {
 #endif
   const double* ray_x_;
   const double* ray_y_;
+  const float* angles_ = AngleTable();
   const int k_rays_;
   double* best_s_;
-  int* best_index_;
+  double* best_index_;
   double* best_speed_;
 };
 
@@ -588,23 +603,20 @@ class WaterworldWorld {
     }
   }
 
-  // Calls fn(slot) for every bucket slot of `g` whose cell intersects the disc of radius `reach`
-  // around p (a superset of the items within reach).  Edge cells extend to infinity, as
-  // CellIndex clamps, so items outside the unit square are still found.
+  // Calls fn(slot) for every bucket slot of `g` whose cell meets the square of half-side
+  // `reach` around p (a superset of the items within reach).  Edge cells extend to infinity, as
+  // CellIndex clamps, so items outside the unit square are still found.  The cells of one grid
+  // column are consecutive buckets, so each column is one contiguous run of slots; clipping the
+  // runs to the disc would visit about a sixth fewer slots but costs more per column than that.
   template <typename Fn>
   void ForInReach(const Group& g, const Vec2& p, double reach, Fn&& fn) const {
-    const double r = reach * (1.0 + 1e-6) + 1e-9, cell = 1.0 / grid_;
+    const double r = reach * (1.0 + 1e-6) + 1e-9;
     const int* start = g.cell_start.data();
     const int x0 = CellIndex(p.x - r), x1 = CellIndex(p.x + r);
+    const int y0 = CellIndex(p.y - r), y1 = CellIndex(p.y + r) + 1;
     for (int x = x0; x <= x1; ++x) {
-      // The smallest |dx| from p to column x (zero in p's own column), a hair under the exact.
-      const double left = x == 0 ? -1e300 : x * cell;
-      const double right = x == grid_ - 1 ? 1e300 : (x + 1) * cell;
-      const double dx = std::max(0.0, std::max(left - p.x, p.x - right) - 1e-9);
-      if (dx > r) continue;
-      const double dy = std::sqrt(r * r - dx * dx);
-      const int end = start[x * grid_ + CellIndex(p.y + dy) + 1];
-      for (int k = start[x * grid_ + CellIndex(p.y - dy)]; k < end; ++k) fn(k);
+      const int end = start[x * grid_ + y1];
+      for (int k = start[x * grid_ + y0]; k < end; ++k) fn(k);
     }
   }
 
@@ -783,7 +795,7 @@ class WaterworldWorld {
         auto candidate = [&](int slot_k) {
           const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
           const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
-          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, g.items[slot_k]};
+          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, static_cast<double>(g.items[slot_k])};
         };
         for (int q = 0; q < n_far; ++q) rays.OfferFar(candidate(far[q]));
         for (int q = 0; q < n_near; ++q) rays.OfferNear(candidate(near[q]));
@@ -807,7 +819,7 @@ class WaterworldWorld {
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
-  std::vector<int> best_index_;
+  std::vector<double> best_index_;
   std::vector<int> far_, near_;  // bucket slots, per class and pursuer, one spare
   SenseClass sense_[4];  // indexed by kObstacle, kFood, kPoison, kPursuers
   std::vector<double> local_, control_;
