@@ -35,6 +35,12 @@ class Error : public std::runtime_error {
   int32_t status_;
 };
 
+// The literal overload builds no std::string unless the check fails: Require runs once per
+// action value in the step functions, where a heap allocation per call would cost more than
+// stepping a simple task.
+inline void Require(bool ok, const char* message) {
+  if (!ok) throw Error(MADRL_ERR_ARG, message);
+}
 inline void Require(bool ok, const std::string& message) {
   if (!ok) throw Error(MADRL_ERR_ARG, message);
 }

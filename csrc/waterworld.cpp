@@ -2,10 +2,10 @@
 //
 // WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
 // velocities in the unit square, its RNG and episode accumulators.  Each class of objects is
-// bucketed into a uniform grid (cells of reach / kGridSpan) with its positions copied in bucket
-// order; sensing walks only the cells that intersect the sensing disc, and tests each object in
-// reach only against the rays whose angle it can cover (the two rays around its bearing when it
-// is far enough away), so the cost grows with the objects actually in range.  The per-ray tests
+// bucketed into a uniform grid of wide columns and fine rows, with its positions copied in bucket
+// order; sensing walks only the cells that meet the square around the sensing disc, and tests
+// each object in reach only against the rays whose angle it can cover (the two rays around its
+// bearing when it is far enough away), so the cost grows with the objects actually in range.  The per-ray tests
 // run two rays at a time and without data-dependent branches where SSE2 exists (a plain scalar
 // version otherwise).  All arithmetic is in double, in a fixed order (and without FMA
 // contraction), so the kernel matches the plain-Python reference bit for bit.
@@ -28,7 +28,13 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
 constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
-constexpr int kGridSpan = 4;  // cells are >= reach / kGridSpan wide
+constexpr int kFarLead = 3;  // far candidates whose bracketing rays are found ahead of the tests
+// Grid shape, in cells per sensing reach: a few wide columns (each column of the walked square is
+// a loop whose unpredictable length costs a branch miss) and rows fine enough that the square's
+// rows fit the disc closely.  Neither axis has more than about one cell per object (per column
+// count) and twice that in rows, which would only add bucket overhead per step.
+constexpr double kColumnsPerReach = 1.5;
+constexpr double kRowsPerReach = 8.0;
 
 struct Vec2 {
   double x = 0.0, y = 0.0;
@@ -40,7 +46,9 @@ struct Group {
   std::vector<Vec2> pos, vel;
   std::vector<int> cell_start;  // bucket c holds items [cell_start[c], cell_start[c + 1])
   std::vector<int> items;       // item indices sorted by cell
-  std::vector<double> sx, sy, svx, svy;  // positions and velocities in the same (bucket) order
+  std::vector<double> sx, sy, svx, svy;  // positions and velocities in the same (bucket) order,
+                                         // with one padding slot for two-at-a-time reads
+  std::vector<int> slot_of;     // each item's bucket slot
   std::vector<int> cell_of;     // scratch: each item's cell
   std::vector<int> cursor;      // scratch: next free slot per bucket
 };
@@ -121,8 +129,10 @@ struct SenseClass {
     // the object's size; fixed: both use the object's radius.
     w = cfg.ref_sensor_radius ? static_cast<double>(cfg.radius) : radius;
     limit = cfg.ref_sensor_radius ? cfg.sensor_range : cfg.sensor_range + radius;
-    reach = limit + w;
-    reach2 = reach * reach * (1.0 + 1e-9);
+    // A seen centre has 0 <= s <= limit along the ray and lies within w of it, so d^2 <= limit^2
+    // + w^2 (the slack covers the rounding of the test itself).
+    reach2 = (limit * limit + w * w) * (1.0 + 1e-9);
+    reach = std::sqrt(reach2);
     close_d2 = w * w * (1.0 + 1e-6);
     // Beyond two_ray_d2 the disc subtends asin(w / d) <= spacing - slack, so at most the two
     // rays bracketing its (rough) bearing can see it.  Needs spacing - slack below a right angle.
@@ -200,26 +210,37 @@ class RaySearch {
   bool Far(double d2) const { return d2 > c_.two_ray_d2; }
 
   // A far candidate: only the two rays bracketing its bearing.
-  void OfferFar(const Candidate& o) {
-    const int k_rays = k_rays_;
-    const double rays_per_radian = k_rays / (2.0 * kPi);
-    const int kk = FloorInt(RoughAtan2(o.dy, o.dx, angles_) * rays_per_radian);  // in [-k/2 - 1, k/2]
-    TestRays<2>(kk < 0 ? kk + k_rays : kk, o);
+  // A far candidate: only the two rays bracketing its bearing, slots k and k + 1 from
+  // BracketingRay.  Finding k is a long chain of dependent instructions, which the tests would
+  // wait on, so Observe finds it a few candidates ahead (and near windows all beforehand).
+  void OfferFar(int k, const Candidate& o) { TestRays<2>(k, o); }
+
+  // The slot k in [0, k_rays) whose ray and the next bracket the (rough) bearing of (dx, dy).
+  int BracketingRay(double dx, double dy) const {
+    const double rays_per_radian = k_rays_ / (2.0 * kPi);
+    const int k = FloorInt(RoughAtan2(dy, dx, angles_) * rays_per_radian);  // |k| <= k_rays / 2
+    return k < 0 ? k + k_rays_ : k;
   }
 
-  // A near candidate: every ray within its angular half-width (all rays when very close).
-  void OfferNear(const Candidate& o) {
+  // A near candidate: every ray within its angular half-width (all rays when very close), the
+  // slots k0 .. k1 (mod k_rays) from NearWindow.
+  void NearWindow(double dx, double dy, double d2, int* k0_out, int* k1_out) const {
     const int k_rays = k_rays_;
     const double rays_per_radian = k_rays / (2.0 * kPi);
     int k0 = 0, k1 = k_rays - 1;
-    if (o.d2 > c_.close_d2) {
-      const double theta = RoughAtan2(o.dy, o.dx, angles_);  // in [-pi, pi], so k0 >= -k_rays
-      const double half = HalfAngleBound(c_.w, o.d2) + kAngleSlack;
+    if (d2 > c_.close_d2) {
+      const double theta = RoughAtan2(dy, dx, angles_);  // in [-pi, pi], so k0 >= -k_rays
+      const double half = HalfAngleBound(c_.w, d2) + kAngleSlack;
       // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
       k0 = CeilInt((theta - half) * rays_per_radian);
       k1 = FloorInt((theta + half) * rays_per_radian);
       if (k1 - k0 >= k_rays) k0 = 0, k1 = k_rays - 1;
     }
+    *k0_out = k0;
+    *k1_out = k1;
+  }
+  void OfferNear(int k0, int k1, const Candidate& o) {
+    const int k_rays = k_rays_;
     // Two slots at a time: the last pair may take one ray past k1 (or the spare slot), which is
     // harmless, as TestRays is the exact test and the interval only narrows the search.
     for (int kk = k0; kk <= k1; kk += 2)
@@ -228,10 +249,13 @@ class RaySearch {
 
   void Offer(const Candidate& o) {
     if (!InReach(o.d2)) return;
-    if (Far(o.d2))
-      OfferFar(o);
-    else
-      OfferNear(o);
+    if (Far(o.d2)) {
+      OfferFar(BracketingRay(o.dx, o.dy), o);
+    } else {
+      int k0, k1;
+      NearWindow(o.dx, o.dy, o.d2, &k0, &k1);
+      OfferNear(k0, k1, o);
+    }
   }
 
   // Folds the spare slot into ray 0 (same ray, same arithmetic, so the usual rule decides).
@@ -329,18 +353,16 @@ class WaterworldWorld {
     // half-width across it.
     const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
     const double reach = cfg.sensor_range + 2.0 * widest + r;
-    // Cells of at least reach / kGridSpan (finer cells let sensing skip more of a crowded
-    // arena), but no more cells than about one per object (which
-    // would only add bucket overhead per step).
     const int objects = cfg.n_pursuers + cfg.n_evaders + cfg.n_poison;
-    const int by_reach = static_cast<int>(kGridSpan / reach);
     const int by_count = static_cast<int>(std::sqrt(static_cast<double>(objects)));
-    grid_ = std::max(1, std::min({256, by_reach, by_count}));
+    grid_x_ = std::max(1, std::min({256, static_cast<int>(kColumnsPerReach / reach), by_count}));
+    grid_y_ = std::max(1, std::min({256, static_cast<int>(kRowsPerReach / reach), 2 * by_count}));
     // Contacts (pursuer radius + food radius at most) need only the cells that distance spans.
-    contact_span_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_)));
+    span_x_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_x_)));
+    span_y_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_y_)));
     for (Group* g : {&pursuers_, &food_, &poison_}) {
-      g->cell_start.assign(grid_ * grid_ + 1, 0);
-      g->cursor.assign(grid_ * grid_, 0);
+      g->cell_start.assign(grid_x_ * grid_y_ + 1, 0);
+      g->cursor.assign(grid_x_ * grid_y_, 0);
     }
     sense_[kObstacle] = SenseClass(cfg, cfg.obstacle_radius);
     sense_[kFood] = SenseClass(cfg, food_.radius);
@@ -350,9 +372,12 @@ class WaterworldWorld {
     best_s_.resize(k + 1);  // + the spare slot of RayFan
     best_speed_.resize(k + 1);
     best_index_.resize(k + 1);
-    const int most = std::max({cfg.n_pursuers, cfg.n_evaders, cfg.n_poison}) + 1;
+    // Room for every item of the largest class, plus the lead padding of the far list.
+    const int most = std::max({cfg.n_pursuers, cfg.n_evaders, cfg.n_poison}) + kFarLead + 1;
     far_.resize(most);
     near_.resize(most);
+    window_first_.resize(most);
+    window_last_.resize(most);
     local_.resize(cfg.n_pursuers);
     control_.resize(cfg.n_pursuers);
     touch_food_.resize(cfg.n_pursuers);
@@ -469,7 +494,8 @@ class WaterworldWorld {
     g->pos.assign(n, Vec2{});
     g->vel.assign(n, Vec2{});
     g->items.assign(n, 0);
-    for (auto* v : {&g->sx, &g->sy, &g->svx, &g->svy}) v->assign(n, 0.0);
+    for (auto* v : {&g->sx, &g->sy, &g->svx, &g->svy}) v->assign(n + 1, 0.0);
+    g->slot_of.assign(n, 0);
     g->cell_of.assign(n, 0);
   }
   static void CopyOut(const Group& g, double* pos, double* vel) {
@@ -577,17 +603,20 @@ class WaterworldWorld {
     }
   }
 
-  int CellIndex(double v) const {
-    // Truncation equals floor after the clamp (negative values land in cell 0 either way).
-    return std::clamp(static_cast<int>(std::clamp(v, -1.0, 2.0) * grid_), 0, grid_ - 1);
+  // The column (row) of coordinate v; truncation equals floor after the clamp (negative values
+  // land in cell 0 either way).
+  static int CellOf(double v, int cells) {
+    return std::clamp(static_cast<int>(std::clamp(v, -1.0, 2.0) * cells), 0, cells - 1);
   }
+  int CellX(double v) const { return CellOf(v, grid_x_); }
+  int CellY(double v) const { return CellOf(v, grid_y_); }
 
   // Counting sort of a group's items into grid buckets (no allocation).
   void BuildGrid(Group* g) {
     std::fill(g->cell_start.begin(), g->cell_start.end(), 0);
     const int n = static_cast<int>(g->pos.size());
     for (int j = 0; j < n; ++j) {
-      const int c = CellIndex(g->pos[j].x) * grid_ + CellIndex(g->pos[j].y);
+      const int c = CellX(g->pos[j].x) * grid_y_ + CellY(g->pos[j].y);
       g->cell_of[j] = c;
       ++g->cell_start[c + 1];
     }
@@ -596,6 +625,7 @@ class WaterworldWorld {
     for (int j = 0; j < n; ++j) {
       const int k = g->cursor[g->cell_of[j]]++;
       g->items[k] = j;
+      g->slot_of[j] = k;
       g->sx[k] = g->pos[j].x;
       g->sy[k] = g->pos[j].y;
       g->svx[k] = g->vel[j].x;
@@ -603,35 +633,76 @@ class WaterworldWorld {
     }
   }
 
-  // Calls fn(slot) for every bucket slot of `g` whose cell meets the square of half-side
-  // `reach` around p (a superset of the items within reach).  Edge cells extend to infinity, as
-  // CellIndex clamps, so items outside the unit square are still found.  The cells of one grid
-  // column are consecutive buckets, so each column is one contiguous run of slots; clipping the
-  // runs to the disc would visit about a sixth fewer slots but costs more per column than that.
-  template <typename Fn>
-  void ForInReach(const Group& g, const Vec2& p, double reach, Fn&& fn) const {
-    const double r = reach * (1.0 + 1e-6) + 1e-9;
+  // Sorts the bucket slots of `g` within sensing reach of p, except `skip`, into far and near
+  // lists (SenseClass::two_ray_d2) and returns their lengths.  Only the cells that meet the
+  // square of half-side reach around p are walked: the cells of one grid column are consecutive
+  // buckets, so each column is one contiguous run of slots.  Edge cells
+  // extend to infinity, as CellOf clamps, so items outside the unit square are still found.
+  // Each slot is written to both lists and counted in at most one, so nothing branches on the
+  // (unpredictable) outcome; with SSE2 two slots at a time.
+  void Classify(const Group& g, const Vec2& p, const SenseClass& c, int skip, int* far,
+                int* near, int* n_far_out, int* n_near_out) const {
+    const double r = c.reach * (1.0 + 1e-6) + 1e-9;
     const int* start = g.cell_start.data();
-    const int x0 = CellIndex(p.x - r), x1 = CellIndex(p.x + r);
-    const int y0 = CellIndex(p.y - r), y1 = CellIndex(p.y + r) + 1;
+    const double* sx = g.sx.data();
+    const double* sy = g.sy.data();
+    const int x0 = CellX(p.x - r), x1 = CellX(p.x + r);
+    const int y0 = CellY(p.y - r), y1 = CellY(p.y + r) + 1;
+    int n_far = 0, n_near = 0;
+#if defined(__SSE2__)
+    const __m128d px = _mm_set1_pd(p.x), py = _mm_set1_pd(p.y);
+    const __m128d reach2 = _mm_set1_pd(c.reach2), two_ray_d2 = _mm_set1_pd(c.two_ray_d2);
+#endif
     for (int x = x0; x <= x1; ++x) {
-      const int end = start[x * grid_ + y1];
-      for (int k = start[x * grid_ + y0]; k < end; ++k) fn(k);
+      const int end = start[x * grid_y_ + y1];
+      int k = start[x * grid_y_ + y0];
+#if defined(__SSE2__)
+      for (; k < end; k += 2) {  // reads one slot past end at most: the padding slot
+        const __m128d dx = _mm_sub_pd(_mm_loadu_pd(sx + k), px);
+        const __m128d dy = _mm_sub_pd(_mm_loadu_pd(sy + k), py);
+        const __m128d d2 = _mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy));
+        int in = _mm_movemask_pd(_mm_cmple_pd(d2, reach2));
+        in &= k + 1 < end ? 3 : 1;
+        in &= ~((k == skip) | ((k + 1 == skip) << 1));
+        const int is_far = in & _mm_movemask_pd(_mm_cmpgt_pd(d2, two_ray_d2));
+        const int is_near = in & ~is_far;
+        far[n_far] = k;
+        near[n_near] = k;
+        n_far += is_far & 1;
+        n_near += is_near & 1;
+        far[n_far] = k + 1;
+        near[n_near] = k + 1;
+        n_far += is_far >> 1;
+        n_near += is_near >> 1;
+      }
+#else
+      for (; k < end; ++k) {
+        const double dx = sx[k] - p.x, dy = sy[k] - p.y;
+        const double d2 = dx * dx + dy * dy;
+        const bool in = (k != skip) & (d2 <= c.reach2);
+        const bool is_far = d2 > c.two_ray_d2;
+        far[n_far] = k;
+        near[n_near] = k;
+        n_far += in & is_far;
+        n_near += in & !is_far;
+      }
+#endif
     }
+    *n_far_out = n_far;
+    *n_near_out = n_near;
   }
 
-  // Calls fn(j) for every item of `g` within `span` cells of p's cell (contacts, far shorter
-  // than the sensing reach).  The cells of one grid column are consecutive buckets, so each
-  // column is one contiguous run of items.
+  // Calls fn(j) for every item of `g` within span_x_ columns and span_y_ rows of p's cell
+  // (contacts, far shorter than the sensing reach), one contiguous run of items per column.
   template <typename Fn>
-  void ForNear(const Group& g, const Vec2& p, Fn&& fn, int span) const {
-    const int cx = CellIndex(p.x), cy = CellIndex(p.y);
-    const int y0 = std::max(0, cy - span), y1 = std::min(grid_ - 1, cy + span);
+  void ForNear(const Group& g, const Vec2& p, Fn&& fn) const {
+    const int cx = CellX(p.x), cy = CellY(p.y);
+    const int y0 = std::max(0, cy - span_y_), y1 = std::min(grid_y_ - 1, cy + span_y_);
     const int* items = g.items.data();
     const int* start = g.cell_start.data();
-    for (int x = std::max(0, cx - span); x <= std::min(grid_ - 1, cx + span); ++x) {
-      const int end = start[x * grid_ + y1 + 1];
-      for (int k = start[x * grid_ + y0]; k < end; ++k) fn(items[k]);
+    for (int x = std::max(0, cx - span_x_); x <= std::min(grid_x_ - 1, cx + span_x_); ++x) {
+      const int end = start[x * grid_y_ + y1 + 1];
+      for (int k = start[x * grid_y_ + y0]; k < end; ++k) fn(items[k]);
     }
   }
 
@@ -660,8 +731,7 @@ class WaterworldWorld {
               ++(*touches)[j];
               touching = true;
             }
-          },
-          contact_span_);
+          });
       (*any)[i] = touching;
     }
     int caught = 0;
@@ -674,8 +744,7 @@ class WaterworldWorld {
             g, p,
             [&](int j) {
               ate = ate || ((*touches)[j] >= needed && Touches(p, g.pos[j], contact));
-            },
-            contact_span_);
+            });
       (*caught_any)[i] = ate;
     }
     return caught;
@@ -775,30 +844,39 @@ class WaterworldWorld {
       float* slot = out + k;
       for (const int c : {kFood, kPoison, kPursuers}) {
         const Group& g = c == kFood ? food_ : (c == kPoison ? poison_ : pursuers_);
-        const int self = c == kPursuers ? i : -1;
         RaySearch rays = search(c);
-        // Sort the nearby objects' bucket slots into far and near lists without branching on
-        // each, then offer each list in turn.
         int* far = far_.data();
         int* near = near_.data();
-        int n_far = 0, n_near = 0;
-        ForInReach(g, p, sense_[c].reach, [&](int slot_k) {
-          const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
-          const double d2 = dx * dx + dy * dy;
-          const bool keep = (g.items[slot_k] != self) & rays.InReach(d2);
-          const bool is_far = rays.Far(d2);
-          far[n_far] = slot_k;
-          near[n_near] = slot_k;
-          n_far += keep & is_far;
-          n_near += keep & !is_far;
-        });
+        int n_far, n_near;
+        Classify(g, p, sense_[c], c == kPursuers ? pursuers_.slot_of[i] : -1, far, near, &n_far,
+                 &n_near);
         auto candidate = [&](int slot_k) {
           const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
           const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
-          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, static_cast<double>(g.items[slot_k])};
+          const double j = g.items[slot_k];
+          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, j};
         };
-        for (int q = 0; q < n_far; ++q) rays.OfferFar(candidate(far[q]));
-        for (int q = 0; q < n_near; ++q) rays.OfferNear(candidate(near[q]));
+        auto bracket = [&](int slot_k) {
+          return rays.BracketingRay(g.sx[slot_k] - p.x, g.sy[slot_k] - p.y);
+        };
+        if (n_far > 0) {  // bracketing rays found kFarLead candidates ahead of their tests
+          for (int q = n_far; q < n_far + kFarLead; ++q) far[q] = far[n_far - 1];
+          int ahead[kFarLead];
+          for (int q = 0; q < kFarLead; ++q) ahead[q] = bracket(far[q]);
+          for (int q = 0; q < n_far; ++q) {
+            const int next = bracket(far[q + kFarLead]);
+            rays.OfferFar(ahead[0], candidate(far[q]));
+            for (int m = 0; m + 1 < kFarLead; ++m) ahead[m] = ahead[m + 1];
+            ahead[kFarLead - 1] = next;
+          }
+        }
+        int* first = window_first_.data();
+        int* last = window_last_.data();
+        for (int q = 0; q < n_near; ++q) {
+          const double dx = g.sx[near[q]] - p.x, dy = g.sy[near[q]] - p.y;
+          rays.NearWindow(dx, dy, dx * dx + dy * dy, first + q, last + q);
+        }
+        for (int q = 0; q < n_near; ++q) rays.OfferNear(first[q], last[q], candidate(near[q]));
         rays.Finish();
         WriteClass(slot, speed ? slot + k : nullptr);
         slot += speed ? 2 * k : k;
@@ -814,13 +892,14 @@ class WaterworldWorld {
   Vec2 obstacle_;
   Group pursuers_, food_, poison_;
   RayFan rays_;
-  int grid_ = 1;
-  int contact_span_ = 1;
+  int grid_x_ = 1, grid_y_ = 1;
+  int span_x_ = 1, span_y_ = 1;
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
   std::vector<double> best_index_;
-  std::vector<int> far_, near_;  // bucket slots, per class and pursuer, one spare
+  std::vector<int> far_, near_;  // bucket slots, per class and pursuer, with spares
+  std::vector<int> window_first_, window_last_;  // the near slots' ray windows
   SenseClass sense_[4];  // indexed by kObstacle, kFood, kPoison, kPursuers
   std::vector<double> local_, control_;
   std::vector<uint8_t> touch_food_, touch_poison_, ate_, poisoned_;
