@@ -60,48 +60,33 @@ double HalfAngleBound(double w, double d2) {
   return std::min(t, kPi / 2);
 }
 
-// Cheap atan2 with error below 0.004 rad: only used to choose candidate rays, never as a value.
-// The direction's "diamond angle" t = y / (|x| + |y|) (shifted to +-2 - t in the left half-plane)
-// runs monotonically from -2 to 2 as the angle runs from -pi to pi; a table of the angle at the
-// middle of each of kAngleCells equal pseudo-angle cells turns it into radians.  The angle
-// moves at most 2 radians per pseudo-angle unit, so the error is at most 4 / kAngleCells.
-// Branch-free with SSE2, as the quadrant decisions are coin flips to a branch predictor.
+// Rough bearings, only used to choose candidate rays, never as values.  The direction's
+// "diamond angle" t = y / (|x| + |y|) (shifted to +-2 - t in the left half-plane) runs
+// monotonically from -2 to 2 as the angle runs from -pi to pi; DirectionCell cuts that range
+// into kAngleCells equal cells, and tables give the angle at the middle of each cell (RayFan).
+// The angle moves at most 2 radians per pseudo-angle unit, so that is off by at most
+// 4 / kAngleCells < 0.004 rad.  Branch-free with SSE2, as the quadrant decisions are coin flips
+// to a branch predictor.  (dx, dy) = (0, 0) gives cell 0.
 constexpr int kAngleCells = 1024;
 
-const float* AngleTable() {
-  static const std::vector<float> table = [] {
-    std::vector<float> t(kAngleCells);
-    for (int i = 0; i < kAngleCells; ++i) {
-      const double pa = (i + 0.5) * (4.0 / kAngleCells) - 2.0;
-      const double y = std::fabs(pa) <= 1.0 ? pa : std::copysign(2.0, pa) - pa;
-      const double x = std::fabs(pa) <= 1.0 ? 1.0 - std::fabs(y) : std::fabs(y) - 1.0;
-      t[i] = static_cast<float>(std::atan2(y, x));
-    }
-    return t;
-  }();
-  return table.data();
-}
-
-[[gnu::always_inline]] inline double RoughAtan2(double y, double x, const float* table) {
+[[gnu::always_inline]] inline int DirectionCell(double x, double y) {
   constexpr double kCellsPerUnit = kAngleCells / 4.0;
 #if defined(__SSE2__)
   const __m128d sign = _mm_set_sd(-0.0), vx = _mm_set_sd(x), vy = _mm_set_sd(y);
   const __m128d l1 = _mm_add_sd(_mm_andnot_pd(sign, vx), _mm_andnot_pd(sign, vy));
-  if (_mm_cvtsd_f64(l1) == 0.0) return 0.0;
-  const __m128d t = _mm_div_sd(vy, l1);
+  const __m128d t = _mm_div_sd(vy, _mm_max_sd(l1, _mm_set_sd(1e-300)));
   const __m128d left = _mm_sub_sd(_mm_or_pd(_mm_and_pd(sign, vy), _mm_set_sd(2.0)), t);
   const __m128d is_left = _mm_cmplt_sd(vx, _mm_setzero_pd());
   const __m128d pa = _mm_or_pd(_mm_and_pd(is_left, left), _mm_andnot_pd(is_left, t));
   const __m128d cell = _mm_min_sd(_mm_mul_sd(_mm_add_sd(pa, _mm_set_sd(2.0)),
                                              _mm_set_sd(kCellsPerUnit)),
                                   _mm_set_sd(kAngleCells - 1));
-  return table[_mm_cvttsd_si32(cell)];
+  return _mm_cvttsd_si32(cell);
 #else
-  const double l1 = std::fabs(x) + std::fabs(y);
-  if (l1 == 0.0) return 0.0;
+  const double l1 = std::max(std::fabs(x) + std::fabs(y), 1e-300);
   const double t = y / l1;
   const double pa = x < 0.0 ? std::copysign(2.0, y) - t : t;
-  return table[static_cast<int>(std::min((pa + 2.0) * kCellsPerUnit, kAngleCells - 1.0))];
+  return static_cast<int>(std::min((pa + 2.0) * kCellsPerUnit, kAngleCells - 1.0));
 #endif
 }
 
@@ -187,21 +172,42 @@ struct Candidate {
   double j;  // exact for any valid count, and blends like the other lanes
 };
 
-// The rays of one pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0,
-// so that the two rays around any bearing are adjacent slots (k, k + 1).  Results found in the
-// spare slot are merged into slot 0 by RaySearch::Finish.
+// The rays of a pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0, so
+// that the two rays around any bearing are adjacent slots (k, k + 1).  Results found in the spare
+// slot are merged into slot 0 by RaySearch::Finish.  With the direction tables it depends on the
+// sensor count only, so all envs of a handle share one.
 struct RayFan {
+  explicit RayFan(int k_rays) : k(k_rays), angle(kAngleCells), bracket(kAngleCells) {
+    for (int i = 0; i <= k; ++i) {
+      const double phi = 2.0 * kPi * (i % k) / k;
+      x.push_back(std::cos(phi));
+      y.push_back(std::sin(phi));
+    }
+    const double rays_per_radian = k / (2.0 * kPi);
+    for (int c = 0; c < kAngleCells; ++c) {
+      const double pa = (c + 0.5) * (4.0 / kAngleCells) - 2.0;
+      const double py = std::fabs(pa) <= 1.0 ? pa : std::copysign(2.0, pa) - pa;
+      const double px = std::fabs(pa) <= 1.0 ? 1.0 - std::fabs(py) : std::fabs(py) - 1.0;
+      angle[c] = static_cast<float>(std::atan2(py, px));
+      const int ray = FloorInt(angle[c] * rays_per_radian);  // |ray| <= k / 2
+      bracket[c] = static_cast<int16_t>(ray < 0 ? ray + k : ray);
+    }
+  }
+  int k;
   std::vector<double> x, y;
+  std::vector<float> angle;       // rough angle of each direction cell, in [-pi, pi]
+  std::vector<int16_t> bracket;   // the slot whose ray and the next bracket that angle
 };
 
 class RaySearch {
  public:
-  RaySearch(const SenseClass& c, const RayFan& fan, int k_rays, double* best_s,
-            double* best_index, double* best_speed)
-      : c_(c), ray_x_(fan.x.data()), ray_y_(fan.y.data()), k_rays_(k_rays), best_s_(best_s),
+  RaySearch(const SenseClass& c, const RayFan& fan, double* best_s, double* best_index,
+            double* best_speed)
+      : c_(c), ray_x_(fan.x.data()), ray_y_(fan.y.data()), angles_(fan.angle.data()),
+        brackets_(fan.bracket.data()), k_rays_(fan.k), best_s_(best_s),
         best_index_(best_index), best_speed_(best_speed) {
-    Fill(best_s, k_rays + 1, kUnseen);
-    Fill(best_speed, k_rays + 1, 0.0);
+    Fill(best_s, k_rays_ + 1, kUnseen);
+    Fill(best_speed, k_rays_ + 1, 0.0);
   }
 
   // Whether a candidate at squared distance d2 can be seen at all, and if so whether only the
@@ -216,11 +222,7 @@ class RaySearch {
   void OfferFar(int k, const Candidate& o) { TestRays<2>(k, o); }
 
   // The slot k in [0, k_rays) whose ray and the next bracket the (rough) bearing of (dx, dy).
-  int BracketingRay(double dx, double dy) const {
-    const double rays_per_radian = k_rays_ / (2.0 * kPi);
-    const int k = FloorInt(RoughAtan2(dy, dx, angles_) * rays_per_radian);  // |k| <= k_rays / 2
-    return k < 0 ? k + k_rays_ : k;
-  }
+  int BracketingRay(double dx, double dy) const { return brackets_[DirectionCell(dx, dy)]; }
 
   // A near candidate: every ray within its angular half-width (all rays when very close), the
   // slots k0 .. k1 (mod k_rays) from NearWindow.
@@ -229,7 +231,7 @@ class RaySearch {
     const double rays_per_radian = k_rays / (2.0 * kPi);
     int k0 = 0, k1 = k_rays - 1;
     if (d2 > c_.close_d2) {
-      const double theta = RoughAtan2(dy, dx, angles_);  // in [-pi, pi], so k0 >= -k_rays
+      const double theta = angles_[DirectionCell(dx, dy)];  // in [-pi, pi], so k0 >= -k_rays
       const double half = HalfAngleBound(c_.w, d2) + kAngleSlack;
       // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
       k0 = CeilInt((theta - half) * rays_per_radian);
@@ -329,7 +331,8 @@ class RaySearch {
 #endif
   const double* ray_x_;
   const double* ray_y_;
-  const float* angles_ = AngleTable();
+  const float* angles_;
+  const int16_t* brackets_;
   const int k_rays_;
   double* best_s_;
   double* best_index_;
@@ -338,17 +341,12 @@ class RaySearch {
 
 class WaterworldWorld {
  public:
-  explicit WaterworldWorld(const MadrlWaterworldConfig& cfg) : cfg_(cfg) {
+  WaterworldWorld(const MadrlWaterworldConfig& cfg, const RayFan& rays) : cfg_(cfg), rays_(rays) {
     const double r = cfg.radius;
     InitGroup(&pursuers_, cfg.n_pursuers, r);
     InitGroup(&food_, cfg.n_evaders, 2.0 * r);
     InitGroup(&poison_, cfg.n_poison, 0.75 * r);
     const int k = cfg.n_sensors;
-    for (int i = 0; i <= k; ++i) {  // the last is the spare copy of ray 0
-      const double phi = 2.0 * kPi * (i % k) / k;
-      rays_.x.push_back(std::cos(phi));
-      rays_.y.push_back(std::sin(phi));
-    }
     // The farthest a sensed centre can be: range + object radius along the ray, plus the ray's
     // half-width across it.
     const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
@@ -357,9 +355,6 @@ class WaterworldWorld {
     const int by_count = static_cast<int>(std::sqrt(static_cast<double>(objects)));
     grid_x_ = std::max(1, std::min({256, static_cast<int>(kColumnsPerReach / reach), by_count}));
     grid_y_ = std::max(1, std::min({256, static_cast<int>(kRowsPerReach / reach), 2 * by_count}));
-    // Contacts (pursuer radius + food radius at most) need only the cells that distance spans.
-    span_x_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_x_)));
-    span_y_ = std::max(1, static_cast<int>(std::ceil(3.0 * r * grid_y_)));
     for (Group* g : {&pursuers_, &food_, &poison_}) {
       g->cell_start.assign(grid_x_ * grid_y_ + 1, 0);
       g->cursor.assign(grid_x_ * grid_y_, 0);
@@ -692,24 +687,23 @@ class WaterworldWorld {
     *n_near_out = n_near;
   }
 
-  // Calls fn(j) for every item of `g` within span_x_ columns and span_y_ rows of p's cell
-  // (contacts, far shorter than the sensing reach), one contiguous run of items per column.
+  // Calls fn(slot) for every bucket slot of `g` in the cells that meet the square of half-side
+  // `reach` around p (contacts, far shorter than the sensing reach), one run per column.
   template <typename Fn>
-  void ForNear(const Group& g, const Vec2& p, Fn&& fn) const {
-    const int cx = CellX(p.x), cy = CellY(p.y);
-    const int y0 = std::max(0, cy - span_y_), y1 = std::min(grid_y_ - 1, cy + span_y_);
-    const int* items = g.items.data();
+  void ForNear(const Group& g, const Vec2& p, double reach, Fn&& fn) const {
+    const double r = reach * (1.0 + 1e-6) + 1e-9;
+    const int y0 = CellY(p.y - r), y1 = CellY(p.y + r) + 1;
     const int* start = g.cell_start.data();
-    for (int x = std::max(0, cx - span_x_); x <= std::min(grid_x_ - 1, cx + span_x_); ++x) {
-      const int end = start[x * grid_y_ + y1 + 1];
-      for (int k = start[x * grid_y_ + y0]; k < end; ++k) fn(items[k]);
+    for (int x = CellX(p.x - r); x <= CellX(p.x + r); ++x) {
+      const int end = start[x * grid_y_ + y1];
+      for (int k = start[x * grid_y_ + y0]; k < end; ++k) fn(k);
     }
   }
 
   // Contact test of the reference (sqrt compared with the contact distance), behind a cheap
   // conservative rejection of pairs that are clearly apart.
-  static bool Touches(const Vec2& pursuer, const Vec2& obj, double contact) {
-    const double dx = obj.x - pursuer.x, dy = obj.y - pursuer.y;
+  static bool Touches(const Vec2& pursuer, double x, double y, double contact) {
+    const double dx = x - pursuer.x, dy = y - pursuer.y;
     const double d2 = dx * dx + dy * dy;
     if (d2 > contact * contact * (1.0 + 1e-9)) return false;
     return std::sqrt(d2) <= contact;
@@ -724,14 +718,12 @@ class WaterworldWorld {
     for (int i = 0; i < cfg_.n_pursuers; ++i) {
       const Vec2& p = pursuers_.pos[i];
       bool touching = false;
-      ForNear(
-          g, p,
-          [&](int j) {
-            if (Touches(p, g.pos[j], contact)) {
-              ++(*touches)[j];
-              touching = true;
-            }
-          });
+      ForNear(g, p, contact, [&](int k) {
+        if (Touches(p, g.sx[k], g.sy[k], contact)) {
+          ++(*touches)[g.items[k]];
+          touching = true;
+        }
+      });
       (*any)[i] = touching;
     }
     int caught = 0;
@@ -740,11 +732,9 @@ class WaterworldWorld {
       const Vec2& p = pursuers_.pos[i];
       bool ate = false;
       if ((*any)[i])
-        ForNear(
-            g, p,
-            [&](int j) {
-              ate = ate || ((*touches)[j] >= needed && Touches(p, g.pos[j], contact));
-            });
+        ForNear(g, p, contact, [&](int k) {
+          ate = ate || ((*touches)[g.items[k]] >= needed && Touches(p, g.sx[k], g.sy[k], contact));
+        });
       (*caught_any)[i] = ate;
     }
     return caught;
@@ -833,7 +823,7 @@ class WaterworldWorld {
       const Vec2& p = pursuers_.pos[i];
       const Vec2& v = pursuers_.vel[i];
       auto search = [&](int c) {
-        return RaySearch(sense_[c], rays_, k, best_s_.data(), best_index_.data(),
+        return RaySearch(sense_[c], rays_, best_s_.data(), best_index_.data(),
                          best_speed_.data());
       };
       const double odx = obstacle_.x - p.x, ody = obstacle_.y - p.y;
@@ -891,9 +881,8 @@ class WaterworldWorld {
   Rng rng_;
   Vec2 obstacle_;
   Group pursuers_, food_, poison_;
-  RayFan rays_;
+  const RayFan& rays_;  // shared by the handle's envs
   int grid_x_ = 1, grid_y_ = 1;
-  int span_x_ = 1, span_y_ = 1;
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
@@ -935,11 +924,12 @@ void ValidateConfig(const MadrlWaterworldConfig& c) {
 
 struct MadrlWaterworld {
   explicit MadrlWaterworld(const MadrlWaterworldConfig& c)
-      : cfg(c), pool(std::min(c.num_threads, c.num_envs)) {
+      : cfg(c), rays(c.n_sensors), pool(std::min(c.num_threads, c.num_envs)) {
     worlds.reserve(c.num_envs);
-    for (int e = 0; e < c.num_envs; ++e) worlds.emplace_back(cfg);
+    for (int e = 0; e < c.num_envs; ++e) worlds.emplace_back(cfg, rays);
   }
   const MadrlWaterworldConfig cfg;
+  const madrl::RayFan rays;
   std::vector<madrl::WaterworldWorld> worlds;
   madrl::WorkerPool pool;
 };
