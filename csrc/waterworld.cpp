@@ -28,7 +28,8 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
 constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
-constexpr int kFarLead = 3;  // far candidates whose bracketing rays are found ahead of the tests
+constexpr int kFarLead = 3;
+constexpr double kVanishingD2 = 1e-200;  // squared distances below this test every ray  // far candidates whose bracketing rays are found ahead of the tests
 // Grid shape, in cells per sensing reach: a few wide columns (each column of the walked square is
 // a loop whose unpredictable length costs a branch miss) and rows fine enough that the square's
 // rows fit the disc closely.  Neither axis has more than about one cell per object (per column
@@ -215,7 +216,6 @@ class RaySearch {
   bool InReach(double d2) const { return d2 <= c_.reach2; }
   bool Far(double d2) const { return d2 > c_.two_ray_d2; }
 
-  // A far candidate: only the two rays bracketing its bearing.
   // A far candidate: only the two rays bracketing its bearing, slots k and k + 1 from
   // BracketingRay.  Finding k is a long chain of dependent instructions, which the tests would
   // wait on, so Observe finds it a few candidates ahead (and near windows all beforehand).
@@ -230,9 +230,13 @@ class RaySearch {
     const int k_rays = k_rays_;
     const double rays_per_radian = k_rays / (2.0 * kPi);
     int k0 = 0, k1 = k_rays - 1;
-    if (d2 > c_.close_d2) {
+    // Within the ray half-width (d2 <= close_d2) the disc covers the pursuer's centre: every ray
+    // pointing less than a right angle away can see it, those pointing further have s < 0 (but
+    // at a vanishing distance rounding decides, so there all rays are tried).
+    if (d2 > kVanishingD2) {
       const double theta = angles_[DirectionCell(dx, dy)];  // in [-pi, pi], so k0 >= -k_rays
-      const double half = HalfAngleBound(c_.w, d2) + kAngleSlack;
+      const double bound = d2 > c_.close_d2 ? HalfAngleBound(c_.w, d2) : kPi / 2;
+      const double half = bound + kAngleSlack;
       // Rays k whose angle k / rays_per_radian lies in [theta - half, theta + half].
       k0 = CeilInt((theta - half) * rays_per_radian);
       k1 = FloorInt((theta + half) * rays_per_radian);
@@ -260,21 +264,45 @@ class RaySearch {
     }
   }
 
-  // Folds the spare slot into ray 0 (same ray, same arithmetic, so the usual rule decides).
-  void Finish() {
+  // Folds the spare slot into ray 0 and says whether the results stand.  The SSE2 tests keep
+  // no object indices, so an exact tie between two objects on one ray (which the lowest index
+  // must decide) makes this false; the caller then offers every candidate again through Restart
+  // and OfferExact.  A tie of the same outcome (equal s and speed: one object seen through
+  // slot 0 and the spare) needs no decision.
+  bool Finish() {
     const int k = k_rays_;
     const double s = best_s_[k], best = best_s_[0];
+#if defined(__SSE2__)
+    if (s == best && s != kUnseen && best_speed_[k] != best_speed_[0]) return false;
+    if (s < best) {
+      best_s_[0] = s;
+      best_speed_[0] = best_speed_[k];
+    }
+    return ties_ == 0;
+#else
     if (s < best || (s == best && s != kUnseen && best_index_[k] < best_index_[0])) {
       best_s_[0] = s;
       best_index_[0] = best_index_[k];
       best_speed_[0] = best_speed_[k];
     }
+    return true;
+#endif
+  }
+
+  // The exact pass after a tie: every ray for every candidate, with the lowest-index rule.
+  void Restart() {
+    Fill(best_s_, k_rays_ + 1, kUnseen);
+    Fill(best_speed_, k_rays_ + 1, 0.0);
+  }
+  void OfferExact(const Candidate& o) {
+    if (!InReach(o.d2)) return;
+    for (int k = 0; k < k_rays_; ++k) TestExact(k, o);
   }
 
  private:
   // Fan slots k .. k + kLanes - 1 see the object if it passes within the half-width, in front,
   // within the limit; each takes it if nearer than its best so far.  Branch-free with SSE2
-  // (one or two lanes); exact ties, which need the index rule, go to TestExact.
+  // (one or two lanes), where exact ties are only flagged for Finish.
   template <int kLanes>
   void TestRays(int k, const Candidate& o) {
 #if defined(__SSE2__)
@@ -297,25 +325,20 @@ class RaySearch {
         _mm_and_pd(_mm_cmpge_pd(s, _mm_setzero_pd()), _mm_cmple_pd(s, limit_)),
         _mm_cmple_pd(perp2, w2_));
     const __m128d best = load(best_s_ + k);
-    if (_mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best))) & kAll) {
-      for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
-      return;
-    }
+    ties_ |= _mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best))) & kAll;
     const __m128d take = _mm_and_pd(seen, _mm_cmplt_pd(s, best));
     const __m128d speed = _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.rel_vx)),
                                      _mm_mul_pd(ry, _mm_set1_pd(o.rel_vy)));
     const __m128d old_speed = load(best_speed_ + k);
     store(best_s_ + k, _mm_or_pd(_mm_and_pd(take, s), _mm_andnot_pd(take, best)));
     store(best_speed_ + k, _mm_or_pd(_mm_and_pd(take, speed), _mm_andnot_pd(take, old_speed)));
-    const __m128d old_index = load(best_index_ + k);
-    store(best_index_ + k, _mm_or_pd(_mm_and_pd(take, _mm_set1_pd(o.j)),
-                                     _mm_andnot_pd(take, old_index)));
 #else
     for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
 #endif
   }
 
-  // The same test for one slot in plain scalar code, with the lowest-index rule on ties.
+  // The same test for one slot in plain scalar code, with the lowest-index rule on ties (the
+  // index is kept only by this test).
   void TestExact(int k, const Candidate& o) {
     const double s = ray_x_[k] * o.dx + ray_y_[k] * o.dy;
     if (s < 0.0 || s > c_.limit || o.d2 - s * s > c_.w * c_.w) return;
@@ -337,6 +360,7 @@ class RaySearch {
   double* best_s_;
   double* best_index_;
   double* best_speed_;
+  int ties_ = 0;  // lanes that met an exact tie (SSE2)
 };
 
 class WaterworldWorld {
@@ -628,15 +652,15 @@ class WaterworldWorld {
     }
   }
 
-  // Sorts the bucket slots of `g` within sensing reach of p, except `skip`, into far and near
+  // Sorts the bucket slots of `g` within sensing reach of p into far and near
   // lists (SenseClass::two_ray_d2) and returns their lengths.  Only the cells that meet the
   // square of half-side reach around p are walked: the cells of one grid column are consecutive
   // buckets, so each column is one contiguous run of slots.  Edge cells
   // extend to infinity, as CellOf clamps, so items outside the unit square are still found.
   // Each slot is written to both lists and counted in at most one, so nothing branches on the
   // (unpredictable) outcome; with SSE2 two slots at a time.
-  void Classify(const Group& g, const Vec2& p, const SenseClass& c, int skip, int* far,
-                int* near, int* n_far_out, int* n_near_out) const {
+  void Classify(const Group& g, const Vec2& p, const SenseClass& c, int* far, int* near,
+                int* n_far_out, int* n_near_out) const {
     const double r = c.reach * (1.0 + 1e-6) + 1e-9;
     const int* start = g.cell_start.data();
     const double* sx = g.sx.data();
@@ -658,7 +682,6 @@ class WaterworldWorld {
         const __m128d d2 = _mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy));
         int in = _mm_movemask_pd(_mm_cmple_pd(d2, reach2));
         in &= k + 1 < end ? 3 : 1;
-        in &= ~((k == skip) | ((k + 1 == skip) << 1));
         const int is_far = in & _mm_movemask_pd(_mm_cmpgt_pd(d2, two_ray_d2));
         const int is_near = in & ~is_far;
         far[n_far] = k;
@@ -674,7 +697,7 @@ class WaterworldWorld {
       for (; k < end; ++k) {
         const double dx = sx[k] - p.x, dy = sy[k] - p.y;
         const double d2 = dx * dx + dy * dy;
-        const bool in = (k != skip) & (d2 <= c.reach2);
+        const bool in = d2 <= c.reach2;
         const bool is_far = d2 > c.two_ray_d2;
         far[n_far] = k;
         near[n_near] = k;
@@ -828,8 +851,12 @@ class WaterworldWorld {
       };
       const double odx = obstacle_.x - p.x, ody = obstacle_.y - p.y;
       RaySearch obstacle = search(kObstacle);
-      obstacle.Offer(Candidate{odx, ody, odx * odx + ody * ody, 0.0 - v.x, 0.0 - v.y, 0});
-      obstacle.Finish();
+      const Candidate the_obstacle{odx, ody, odx * odx + ody * ody, 0.0 - v.x, 0.0 - v.y, 0};
+      obstacle.Offer(the_obstacle);
+      if (!obstacle.Finish()) {
+        obstacle.Restart();
+        obstacle.OfferExact(the_obstacle);
+      }
       WriteClass(out, nullptr);  // the obstacle has no speed feature
       float* slot = out + k;
       for (const int c : {kFood, kPoison, kPursuers}) {
@@ -838,8 +865,11 @@ class WaterworldWorld {
         int* far = far_.data();
         int* near = near_.data();
         int n_far, n_near;
-        Classify(g, p, sense_[c], c == kPursuers ? pursuers_.slot_of[i] : -1, far, near, &n_far,
-                 &n_near);
+        // A pursuer does not sense itself: its own slot is parked at infinity meanwhile.
+        double* own_x = c == kPursuers ? &pursuers_.sx[pursuers_.slot_of[i]] : nullptr;
+        if (own_x) *own_x = kUnseen;
+        Classify(g, p, sense_[c], far, near, &n_far, &n_near);
+        if (own_x) *own_x = p.x;
         auto candidate = [&](int slot_k) {
           const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
           const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
@@ -867,7 +897,11 @@ class WaterworldWorld {
           rays.NearWindow(dx, dy, dx * dx + dy * dy, first + q, last + q);
         }
         for (int q = 0; q < n_near; ++q) rays.OfferNear(first[q], last[q], candidate(near[q]));
-        rays.Finish();
+        if (!rays.Finish()) {  // an exact tie: the whole class again, with the index rule
+          rays.Restart();
+          for (int q = 0; q < n_far; ++q) rays.OfferExact(candidate(far[q]));
+          for (int q = 0; q < n_near; ++q) rays.OfferExact(candidate(near[q]));
+        }
         WriteClass(slot, speed ? slot + k : nullptr);
         slot += speed ? 2 * k : k;
       }

@@ -113,3 +113,53 @@ def assert_same_state(s, ref: ReferenceWaterworld) -> None:
     for name in ("pursuer_pos", "pursuer_vel", "food_pos", "food_vel", "poison_pos", "poison_vel"):
         np.testing.assert_array_equal(getattr(s, name), getattr(ref, name), err_msg=name)
     assert s.step == ref.step_count
+
+
+# -- exact ties ----------------------------------------------------------------------------
+# Ray 0 points along +x with a y component of exactly 0, so two objects with the same x have
+# exactly the same projection s on it: the lower index must win (the reference keeps the first
+# one).  Mirrored about the ray, one of them is found through ray 0's spare slot of the kernel's
+# ray fan and the other through slot 0 when they are far; near and touching ones go through the
+# near windows.  Their velocities differ, so the speed channel tells which one won.
+TIE_OFFSETS = {"far": (0.17, 0.012), "near": (0.06, 0.02), "touching": (0.012, 0.006)}
+
+
+def reference_obs(config: dict, state) -> np.ndarray:
+    """The reference's observation of ``state`` (touch flags 0, as after set_state)."""
+    ref = ReferenceWaterworld(config, SEED, 0)
+    for name in ("obstacle", "pursuer_pos", "pursuer_vel", "food_pos", "food_vel"):
+        setattr(ref, name, np.array(getattr(state, name), np.float64))
+    for name in ("poison_pos", "poison_vel"):
+        setattr(ref, name, np.array(getattr(state, name), np.float64))
+    zeros = [0.0] * ref.n_pursuers
+    return ref.finish_obs(ref.observe(), zeros, zeros)
+
+
+@pytest.mark.parametrize("n_sensors", [30, 31])
+@pytest.mark.parametrize("where", sorted(TIE_OFFSETS))
+@pytest.mark.parametrize("lower_first", [True, False])
+def test_exact_ties_take_the_lowest_index(n_sensors: int, where: str, lower_first: bool) -> None:
+    dx, dy = TIE_OFFSETS[where]
+    p = (0.5, 0.5)
+    food = [(p[0] + dx, p[1] + dy), (p[0] + dx, p[1] - dy), (0.95, 0.05)]
+    food_vel = [(0.003, 0.0), (-0.002, 0.001), (0.0, 0.0)]
+    if not lower_first:
+        food[:2], food_vel[:2] = food[1::-1], food_vel[1::-1]
+    kw = dict(n_pursuers=2, n_evaders=3, n_poison=1, n_sensors=n_sensors)
+    with mf.make("waterworld", num_envs=1, seed=SEED, **kw) as env:
+        env.reset(seed=SEED)
+        state = env.get_state(0)
+        state.obstacle[:] = (0.1, 0.9)
+        state.pursuer_pos[:] = [p, (0.9, 0.9)]
+        state.pursuer_vel[:] = 0.0
+        state.food_pos[:] = food
+        state.food_vel[:] = food_vel
+        state.poison_pos[:] = [(0.9, 0.1)]
+        state.poison_vel[:] = 0.0
+        obs = env.set_state(0, state)
+        expected = reference_obs(dataclasses.asdict(env.config), state)
+    k = n_sensors
+    food_s, food_speed = obs[0, k], obs[0, 2 * k]
+    assert food_s == np.float32(np.float64(food[0][0]) - p[0])  # ray 0 sees both, at dx
+    assert food_speed == np.float32(food_vel[0][0])  # and reports food 0, the lower index
+    np.testing.assert_array_equal(obs[0], expected[0])
