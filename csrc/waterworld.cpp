@@ -219,7 +219,7 @@ class RaySearch {
   // A far candidate: only the two rays bracketing its bearing, slots k and k + 1 from
   // BracketingRay.  Finding k is a long chain of dependent instructions, which the tests would
   // wait on, so Observe finds it a few candidates ahead (and near windows all beforehand).
-  void OfferFar(int k, const Candidate& o) { TestRays<2>(k, o); }
+  void OfferFar(int k, const Candidate& o) { TestPair(k, o); }
 
   // The slot k in [0, k_rays) whose ray and the next bracket the (rough) bearing of (dx, dy).
   int BracketingRay(double dx, double dy) const { return brackets_[DirectionCell(dx, dy)]; }
@@ -248,9 +248,9 @@ class RaySearch {
   void OfferNear(int k0, int k1, const Candidate& o) {
     const int k_rays = k_rays_;
     // Two slots at a time: the last pair may take one ray past k1 (or the spare slot), which is
-    // harmless, as TestRays is the exact test and the interval only narrows the search.
+    // harmless, as TestPair is the exact test and the interval only narrows the search.
     for (int kk = k0; kk <= k1; kk += 2)
-      TestRays<2>(kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk), o);
+      TestPair(kk < 0 ? kk + k_rays : (kk >= k_rays ? kk - k_rays : kk), o);
   }
 
   void Offer(const Candidate& o) {
@@ -300,40 +300,30 @@ class RaySearch {
   }
 
  private:
-  // Fan slots k .. k + kLanes - 1 see the object if it passes within the half-width, in front,
-  // within the limit; each takes it if nearer than its best so far.  Branch-free with SSE2
-  // (one or two lanes), where exact ties are only flagged for Finish.
-  template <int kLanes>
-  void TestRays(int k, const Candidate& o) {
+  // Fan slots k and k + 1 see the object if it passes within the half-width, in front, within
+  // the limit; each takes it if nearer than its best so far.  Branch-free with SSE2, where exact
+  // ties are only flagged for Finish.
+  void TestPair(int k, const Candidate& o) {
 #if defined(__SSE2__)
-    static_assert(kLanes == 1 || kLanes == 2, "one or two rays per call");
-    auto load = [](const double* ptr) {
-      return kLanes == 2 ? _mm_loadu_pd(ptr) : _mm_load_sd(ptr);
-    };
-    auto store = [](double* ptr, __m128d v) {
-      if (kLanes == 2)
-        _mm_storeu_pd(ptr, v);
-      else
-        _mm_store_sd(ptr, v);
-    };
-    constexpr int kAll = (1 << kLanes) - 1;
-    const __m128d rx = load(ray_x_ + k), ry = load(ray_y_ + k);
+    const __m128d rx = _mm_loadu_pd(ray_x_ + k), ry = _mm_loadu_pd(ray_y_ + k);
     const __m128d s =
         _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.dx)), _mm_mul_pd(ry, _mm_set1_pd(o.dy)));
     const __m128d perp2 = _mm_sub_pd(_mm_set1_pd(o.d2), _mm_mul_pd(s, s));
     const __m128d seen = _mm_and_pd(
         _mm_and_pd(_mm_cmpge_pd(s, _mm_setzero_pd()), _mm_cmple_pd(s, limit_)),
         _mm_cmple_pd(perp2, w2_));
-    const __m128d best = load(best_s_ + k);
-    ties_ |= _mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best))) & kAll;
+    const __m128d best = _mm_loadu_pd(best_s_ + k);
+    ties_ |= _mm_movemask_pd(_mm_and_pd(seen, _mm_cmpeq_pd(s, best)));
     const __m128d take = _mm_and_pd(seen, _mm_cmplt_pd(s, best));
     const __m128d speed = _mm_add_pd(_mm_mul_pd(rx, _mm_set1_pd(o.rel_vx)),
                                      _mm_mul_pd(ry, _mm_set1_pd(o.rel_vy)));
-    const __m128d old_speed = load(best_speed_ + k);
-    store(best_s_ + k, _mm_or_pd(_mm_and_pd(take, s), _mm_andnot_pd(take, best)));
-    store(best_speed_ + k, _mm_or_pd(_mm_and_pd(take, speed), _mm_andnot_pd(take, old_speed)));
+    const __m128d old_speed = _mm_loadu_pd(best_speed_ + k);
+    _mm_storeu_pd(best_s_ + k, _mm_or_pd(_mm_and_pd(take, s), _mm_andnot_pd(take, best)));
+    _mm_storeu_pd(best_speed_ + k,
+                  _mm_or_pd(_mm_and_pd(take, speed), _mm_andnot_pd(take, old_speed)));
 #else
-    for (int lane = 0; lane < kLanes; ++lane) TestExact(k + lane, o);
+    TestExact(k, o);
+    TestExact(k + 1, o);
 #endif
   }
 
