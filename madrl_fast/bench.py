@@ -17,8 +17,9 @@ Measurements (all actions are pre-drawn before timing; warm-up steps are not tim
 * ``--vs-pettingzoo``: PettingZoo's ``parallel_env`` on the same configuration, and the ratio of
   ours (one thread; num_envs = 1 and the best single-thread num_envs) over it;
 * ``--large``: the paper's large variant, ms per env step on one thread, and µs per agent-step
-  of the large and the default config (best single-thread num_envs) with their ratio (and
-  PettingZoo's ms per env step, for a handful of steps, with ``--vs-pettingzoo``);
+  of the large and the default config (at the sweep's best single-thread num_envs) with their
+  ratio, from ``--large-rounds`` alternating timings of the two, best of each (and PettingZoo's
+  ms per env step, for a handful of steps, with ``--vs-pettingzoo``);
 * ``--memory``: resident set size before and after ~one million env steps.
 * kernel profile (tasks with timers: Multi-Walker): shares of a step spent in Box2D's world
   step, the lidar ray casts, world rebuilds and the rest of the kernel, 1 thread.
@@ -570,6 +571,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--large", action="store_true", help="also time the paper's large task")
     p.add_argument("--large-num-envs", type=int, default=4)
     p.add_argument(
+        "--large-rounds",
+        type=int,
+        help="alternating timings of the default and the large config for their ratio (best of "
+        "each; default 3, 1 with --quick)",
+    )
+    p.add_argument(
         "--pz-large-steps",
         type=int,
         help="PettingZoo steps on the large task (default 5; ~1 s each)",
@@ -600,6 +607,7 @@ def _defaults(args: argparse.Namespace, task: Task) -> None:
         ("warmup", 20, 3),
         ("pz_seconds", 3.0, 0.3),
         ("pz_large_steps", 5, 1),
+        ("large_rounds", 3, 1),
         ("memory_num_envs", 1024, 64),
         ("memory_steps", 1000, 100),
     ):
@@ -617,7 +625,13 @@ def _check(parser: argparse.ArgumentParser, args: argparse.Namespace, task: Task
     for name in ("num_envs", "num_threads"):
         if min(getattr(args, name)) < 1:
             parser.error(f"--{name.replace('_', '-')} values must be >= 1")
-    for name in ("large_num_envs", "pz_large_steps", "memory_num_envs", "memory_steps"):
+    for name in (
+        "large_num_envs",
+        "large_rounds",
+        "pz_large_steps",
+        "memory_num_envs",
+        "memory_steps",
+    ):
         if getattr(args, name) < 1:
             parser.error(f"--{name.replace('_', '-')} must be >= 1")
     if args.seconds <= 0 or args.pz_seconds <= 0 or args.warmup < 0:
@@ -734,6 +748,19 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
         single = {r["num_envs"]: r for r in sweep if r["num_threads"] == 1}
         for n in sorted({1, *args.num_envs} - set(single)):
             single[n] = ours(task.default_config, n, 1)
+    # The large task against the default config: alternating rounds, before any PettingZoo
+    # subprocess.  A shared (virtual) machine has slow spells of seconds (and one follows another
+    # process's busy spell), so each config's best round is compared, not one timing of each.
+    large_rounds: list[tuple[dict[str, Any], dict[str, Any]]] = []
+    if args.large and task.large_config is not None:
+        best_n = max(single.values(), key=lambda r: r["agent_steps_per_s"])["num_envs"]
+        _print(
+            f"large task {task.large_config}: {args.large_num_envs} envs, 1 thread, "
+            f"{args.large_rounds} rounds alternating with the default config at {best_n} envs ..."
+        )
+        for _ in range(args.large_rounds):
+            default_run = ours(task.default_config, best_n, 1)
+            large_rounds.append((default_run, ours(task.large_config, args.large_num_envs, 1)))
 
     # 2. PettingZoo on the same configuration.
     if args.vs_pettingzoo:
@@ -741,7 +768,7 @@ def run(argv: list[str] | None = None) -> dict[str, Any]:
 
     # 3. The paper's large task.
     if args.large:
-        results["large"] = _large(args, task, ours, single)
+        results["large"] = _large(args, task, large_rounds)
 
     # 3b. The kernel's own timers.
     if task.kernel_profile is not None:
@@ -886,27 +913,36 @@ def _kernel_profile(args: argparse.Namespace, task: Task) -> dict[str, Any]:
 def _large(
     args: argparse.Namespace,
     task: Task,
-    ours: Callable[..., dict[str, Any]],
-    single: dict[int, dict[str, Any]],
+    rounds: list[tuple[dict[str, Any], dict[str, Any]]],
 ) -> dict[str, Any]:
-    if task.large_config is None:
+    """Reports the (default, large) timing ``rounds`` (empty: the task has no large config):
+    each config's best round, their µs per agent-step and ratio; then times PettingZoo on the
+    large task."""
+    if task.large_config is None or not rounds:
         _print(f"--large: {args.task} has no large configuration", "")
         return {"skipped": "no large configuration"}
-    _print(f"large task {task.large_config}: {args.large_num_envs} envs, 1 thread ...")
-    mine = ours(task.large_config, args.large_num_envs, 1)
-    out: dict[str, Any] = {"config": task.large_config, "ours": mine}
+    default_runs = [d for d, _ in rounds]
+    large_runs = [big for _, big in rounds]
+    best = max(default_runs, key=lambda r: r["agent_steps_per_s"])
+    mine = max(large_runs, key=lambda r: r["agent_steps_per_s"])
+    out: dict[str, Any] = {"config": task.large_config, "ours": mine, "rounds": rounds}
     _print(
+        f"large task {task.large_config}, {args.large_num_envs} envs, 1 thread (timed above):",
         f"  ours: {mine['ms_per_env_step']:.4f} ms per env step "
         f"({mine['ms_per_step']:.3f} ms per {args.large_num_envs}-env step, "
-        f"{_fmt(mine['agent_steps_per_s'])} agent-steps/s)"
+        f"{_fmt(mine['agent_steps_per_s'])} agent-steps/s)",
     )
-    # Cost per agent-step, large over default: the default at its best one-thread num_envs.
-    best = max(single.values(), key=lambda r: r["agent_steps_per_s"])
+
+    def us(run: dict[str, Any]) -> float:
+        return 1e6 / run["agent_steps_per_s"]
+
     per_agent = {
-        "default_us": 1e6 / best["agent_steps_per_s"],
+        "default_us": us(best),
         "default_num_envs": best["num_envs"],
-        "large_us": 1e6 / mine["agent_steps_per_s"],
+        "large_us": us(mine),
         "large_num_envs": args.large_num_envs,
+        "default_us_rounds": [us(r) for r in default_runs],
+        "large_us_rounds": [us(r) for r in large_runs],
     }
     per_agent["ratio"] = per_agent["large_us"] / per_agent["default_us"]
     target = ""
@@ -916,10 +952,16 @@ def _large(
         met = "met" if per_agent["target_met"] else "NOT met"
         target = f" (target <= {task.large_target:g}x: {met})"
     out["us_per_agent_step"] = per_agent
+
+    def spread(values: list[float]) -> str:
+        return f"{min(values):.3f}-{max(values):.3f}"
+
     _print(
-        f"  µs per agent-step, 1 thread: default {per_agent['default_us']:.3f} "
-        f"(num_envs={best['num_envs']}), large {per_agent['large_us']:.3f} "
-        f"(num_envs={args.large_num_envs}) -> large/default {per_agent['ratio']:.2f}x{target}"
+        f"  µs per agent-step, 1 thread, best of {len(rounds)} rounds: default "
+        f"{per_agent['default_us']:.3f} (num_envs={best['num_envs']}; rounds "
+        f"{spread(per_agent['default_us_rounds'])}), large {per_agent['large_us']:.3f} "
+        f"(num_envs={args.large_num_envs}; rounds {spread(per_agent['large_us_rounds'])}) "
+        f"-> large/default {per_agent['ratio']:.2f}x{target}"
     )
     if args.vs_pettingzoo:
         with task.make(

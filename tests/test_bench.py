@@ -229,6 +229,8 @@ def test_waterworld_quick_run_structure(monkeypatch: pytest.MonkeyPatch) -> None
         "--large",
         "--large-num-envs",
         "1",
+        "--large-rounds",
+        "2",
         "--memory",
         "--memory-num-envs",
         "2",
@@ -252,6 +254,10 @@ def test_waterworld_quick_run_structure(monkeypatch: pytest.MonkeyPatch) -> None
     assert per_agent["default_num_envs"] in (1, 3) and per_agent["large_num_envs"] == 1
     assert per_agent["default_us"] > 0 and per_agent["large_us"] > 0
     assert per_agent["ratio"] == pytest.approx(per_agent["large_us"] / per_agent["default_us"])
+    # Two alternating rounds; each config is reported by its best (fastest) one.
+    assert len(large["rounds"]) == 2
+    assert per_agent["default_us"] == min(per_agent["default_us_rounds"])
+    assert per_agent["large_us"] == min(per_agent["large_us_rounds"])
     assert per_agent["target"] == 3.0 and isinstance(per_agent["target_met"], bool)
     assert "pettingzoo" not in large
     assert r["memory"]["env_steps"] == 2 * 5
