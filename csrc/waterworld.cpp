@@ -2,13 +2,13 @@
 //
 // WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
 // velocities in the unit square, its RNG and episode accumulators.  Each class of objects is
-// bucketed into a uniform grid of wide columns and fine rows, with its positions copied in bucket
-// order; sensing walks only the cells that meet the square around the sensing disc, and tests
-// each object in reach only against the rays whose angle it can cover (the two rays around its
-// bearing when it is far enough away), so the cost grows with the objects actually in range.  The per-ray tests
-// run two rays at a time and without data-dependent branches where SSE2 exists (a plain scalar
-// version otherwise).  All arithmetic is in double, in a fixed order (and without FMA
-// contraction), so the kernel matches the plain-Python reference bit for bit.
+// bucketed into a uniform grid of wide columns and fine rows, with its positions copied in
+// bucket order; sensing walks only the cells that meet the square around the sensing disc, and
+// tests each object in reach only against the rays whose angle it can cover (the two rays around
+// its bearing when it is far enough away), so the cost grows with the objects actually in range.
+// The ray tests run two rays at a time and without data-dependent branches where SSE2 exists (a
+// plain scalar version otherwise).  All arithmetic is in double, in a fixed order (and without
+// FMA contraction), so the kernel matches the plain-Python reference bit for bit.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -28,8 +28,8 @@ namespace {
 constexpr double kPi = 3.14159265358979323846;
 constexpr int kPlaceTries = 100000;  // rejection-sampling budget of a spawn away from the obstacle
 constexpr double kAngleSlack = 0.01;  // radians added to each side of a candidate ray interval
-constexpr int kFarLead = 3;
-constexpr double kVanishingD2 = 1e-200;  // squared distances below this test every ray  // far candidates whose bracketing rays are found ahead of the tests
+constexpr double kVanishingD2 = 1e-200;  // squared distances below this test every ray
+constexpr int kFarLead = 3;  // far candidates whose bracketing rays are found ahead of the tests
 // Grid shape, in cells per sensing reach: a few wide columns (each column of the walked square is
 // a loop whose unpredictable length costs a branch miss) and rows fine enough that the square's
 // rows fit the disc closely.  Neither axis has more than about one cell per object (per column
@@ -135,11 +135,7 @@ struct SenseClass {
   double two_ray_d2 = 0.0;  // farther than this only two rays are
 };
 
-// The nearest object of one class along each ray of one pursuer moving at v (spec 2.3): each ray
-// keeps the sensed object with the smallest projection, the lowest index on ties.  Unseen rays
-// hold kUnseen.  The constants live in locals so that stores to the result arrays (which the
-// compiler cannot tell apart from other doubles) never force them to be reloaded.
-constexpr double kUnseen = std::numeric_limits<double>::infinity();
+constexpr double kUnseen = std::numeric_limits<double>::infinity();  // a ray that sees nothing
 
 // Loops of the two shapes below are not vectorised by GCC for baseline x86-64, hence SSE2.
 // out[k] = float(in[k]), or 0 where in[k] is kUnseen (when zero_unseen).
@@ -167,10 +163,10 @@ void Fill(double* out, int n, double value) {
 }
 
 // One object offered to the rays of one pursuer: its offset, squared distance, velocity
-// relative to the pursuer, and index.
+// relative to the pursuer, and index (which only the exact scalar test reads).
 struct Candidate {
   double dx, dy, d2, rel_vx, rel_vy;
-  double j;  // exact for any valid count, and blends like the other lanes
+  double j;
 };
 
 // The rays of a pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0, so
@@ -200,6 +196,11 @@ struct RayFan {
   std::vector<int16_t> bracket;   // the slot whose ray and the next bracket that angle
 };
 
+// The nearest object of one class along each ray of one pursuer (spec 2.3): each ray keeps the
+// sensed object with the smallest projection s, the lowest index on ties, and its speed along
+// the ray relative to the pursuer.  Unseen rays hold kUnseen and speed 0.  The constants live in
+// members copied at construction, so that stores to the result arrays (which the compiler cannot
+// tell apart from other doubles) never force them to be reloaded.
 class RaySearch {
  public:
   RaySearch(const SenseClass& c, const RayFan& fan, double* best_s, double* best_index,
@@ -835,12 +836,8 @@ class WaterworldWorld {
       float* out = rows + static_cast<size_t>(i) * dim;
       const Vec2& p = pursuers_.pos[i];
       const Vec2& v = pursuers_.vel[i];
-      auto search = [&](int c) {
-        return RaySearch(sense_[c], rays_, best_s_.data(), best_index_.data(),
-                         best_speed_.data());
-      };
       const double odx = obstacle_.x - p.x, ody = obstacle_.y - p.y;
-      RaySearch obstacle = search(kObstacle);
+      RaySearch obstacle = Search(kObstacle);
       const Candidate the_obstacle{odx, ody, odx * odx + ody * ody, 0.0 - v.x, 0.0 - v.y, 0};
       obstacle.Offer(the_obstacle);
       if (!obstacle.Finish()) {
@@ -850,55 +847,66 @@ class WaterworldWorld {
       WriteClass(out, nullptr);  // the obstacle has no speed feature
       float* slot = out + k;
       for (const int c : {kFood, kPoison, kPursuers}) {
-        const Group& g = c == kFood ? food_ : (c == kPoison ? poison_ : pursuers_);
-        RaySearch rays = search(c);
-        int* far = far_.data();
-        int* near = near_.data();
-        int n_far, n_near;
-        // A pursuer does not sense itself: its own slot is parked at infinity meanwhile.
-        double* own_x = c == kPursuers ? &pursuers_.sx[pursuers_.slot_of[i]] : nullptr;
-        if (own_x) *own_x = kUnseen;
-        Classify(g, p, sense_[c], far, near, &n_far, &n_near);
-        if (own_x) *own_x = p.x;
-        auto candidate = [&](int slot_k) {
-          const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
-          const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
-          const double j = g.items[slot_k];
-          return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, j};
-        };
-        auto bracket = [&](int slot_k) {
-          return rays.BracketingRay(g.sx[slot_k] - p.x, g.sy[slot_k] - p.y);
-        };
-        if (n_far > 0) {  // bracketing rays found kFarLead candidates ahead of their tests
-          for (int q = n_far; q < n_far + kFarLead; ++q) far[q] = far[n_far - 1];
-          int ahead[kFarLead];
-          for (int q = 0; q < kFarLead; ++q) ahead[q] = bracket(far[q]);
-          for (int q = 0; q < n_far; ++q) {
-            const int next = bracket(far[q + kFarLead]);
-            rays.OfferFar(ahead[0], candidate(far[q]));
-            for (int m = 0; m + 1 < kFarLead; ++m) ahead[m] = ahead[m + 1];
-            ahead[kFarLead - 1] = next;
-          }
-        }
-        int* first = window_first_.data();
-        int* last = window_last_.data();
-        for (int q = 0; q < n_near; ++q) {
-          const double dx = g.sx[near[q]] - p.x, dy = g.sy[near[q]] - p.y;
-          rays.NearWindow(dx, dy, dx * dx + dy * dy, first + q, last + q);
-        }
-        for (int q = 0; q < n_near; ++q) rays.OfferNear(first[q], last[q], candidate(near[q]));
-        if (!rays.Finish()) {  // an exact tie: the whole class again, with the index rule
-          rays.Restart();
-          for (int q = 0; q < n_far; ++q) rays.OfferExact(candidate(far[q]));
-          for (int q = 0; q < n_near; ++q) rays.OfferExact(candidate(near[q]));
-        }
-        WriteClass(slot, speed ? slot + k : nullptr);
+        ObserveClass(c, i, slot, speed ? slot + k : nullptr);
         slot += speed ? 2 * k : k;
       }
       slot[0] = with_flags && touch_food_[i] ? 1.0f : 0.0f;
       slot[1] = with_flags && touch_poison_[i] ? 1.0f : 0.0f;
       if (cfg_.include_id) slot[2] = static_cast<float>(i + 1);
     }
+  }
+
+  RaySearch Search(int c) {
+    return RaySearch(sense_[c], rays_, best_s_.data(), best_index_.data(), best_speed_.data());
+  }
+
+  // The distance (and speed) channel of class c for pursuer i.
+  void ObserveClass(int c, int i, float* dist, float* speed) {
+    const Group& g = c == kFood ? food_ : (c == kPoison ? poison_ : pursuers_);
+    const Vec2& p = pursuers_.pos[i];
+    const Vec2& v = pursuers_.vel[i];
+    RaySearch rays = Search(c);
+    int* far = far_.data();
+    int* near = near_.data();
+    int n_far, n_near;
+    // A pursuer does not sense itself: its own slot is parked at infinity meanwhile.
+    double* own_x = c == kPursuers ? &pursuers_.sx[pursuers_.slot_of[i]] : nullptr;
+    if (own_x) *own_x = kUnseen;
+    Classify(g, p, sense_[c], far, near, &n_far, &n_near);
+    if (own_x) *own_x = p.x;
+    auto candidate = [&](int slot_k) {
+      const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
+      const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
+      const double j = g.items[slot_k];
+      return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, j};
+    };
+    auto bracket = [&](int slot_k) {
+      return rays.BracketingRay(g.sx[slot_k] - p.x, g.sy[slot_k] - p.y);
+    };
+    if (n_far > 0) {  // bracketing rays found kFarLead candidates ahead of their tests
+      for (int q = n_far; q < n_far + kFarLead; ++q) far[q] = far[n_far - 1];
+      int ahead[kFarLead];
+      for (int q = 0; q < kFarLead; ++q) ahead[q] = bracket(far[q]);
+      for (int q = 0; q < n_far; ++q) {
+        const int next = bracket(far[q + kFarLead]);
+        rays.OfferFar(ahead[0], candidate(far[q]));
+        for (int m = 0; m + 1 < kFarLead; ++m) ahead[m] = ahead[m + 1];
+        ahead[kFarLead - 1] = next;
+      }
+    }
+    int* first = window_first_.data();
+    int* last = window_last_.data();
+    for (int q = 0; q < n_near; ++q) {
+      const double dx = g.sx[near[q]] - p.x, dy = g.sy[near[q]] - p.y;
+      rays.NearWindow(dx, dy, dx * dx + dy * dy, first + q, last + q);
+    }
+    for (int q = 0; q < n_near; ++q) rays.OfferNear(first[q], last[q], candidate(near[q]));
+    if (!rays.Finish()) {  // an exact tie: the whole class again, with the index rule
+      rays.Restart();
+      for (int q = 0; q < n_far; ++q) rays.OfferExact(candidate(far[q]));
+      for (int q = 0; q < n_near; ++q) rays.OfferExact(candidate(near[q]));
+    }
+    WriteClass(dist, speed);
   }
 
   const MadrlWaterworldConfig& cfg_;
