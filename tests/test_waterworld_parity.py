@@ -60,18 +60,22 @@ CASES = {
         local_ratio=0.0,
         evader_speed=0.03,
     ),
-    # Enough objects in range that the kernel's far/near candidate split, its paired two-ray
-    # test and its disc-clipped grid walk all run (shorter: the reference is slow here).
+    # Enough objects in range that the kernel's far/near candidate split, its bracketing-ray
+    # and near-window tests and its multi-cell grid walk all run (shorter: the reference is slow
+    # here).
     "crowded": dict(n_pursuers=16, n_evaders=40, n_poison=40, n_coop=2, evader_speed=0.02),
     # Wide ray spacing: almost every object takes the two-ray path.
     "few-sensors": dict(n_pursuers=6, n_evaders=12, n_poison=12, n_coop=1, n_sensors=4),
+    # Degenerate fans: every object is near, and the ray fan's spare slot doubles a real ray.
+    "one-sensor": dict(n_pursuers=4, n_evaders=8, n_poison=8, n_coop=1, n_sensors=1),
+    "two-sensors": dict(n_pursuers=4, n_evaders=8, n_poison=8, n_coop=1, n_sensors=2),
 }
 # (steps, max_cycles) where a case differs from the default 600 steps of 150-step episodes.
-RUNS = {"crowded": (110, 50)}
+RUNS = {"crowded": (110, 50), "one-sensor": (300, 100), "two-sensors": (300, 100)}
 
 
 def test_case_names_are_stable() -> None:
-    assert len(CASES) == 7  # the parity seeds below derive from these names
+    assert len(CASES) == 9  # the parity seeds below derive from these names
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
