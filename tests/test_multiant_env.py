@@ -14,26 +14,9 @@ from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.mujoco_gl import mujoco  # (not `import mujoco`: MUJOCO_GL first)
 from madrl_fast.envs.multiant import MultiAntState
 from madrl_fast.envs.multiant_model import compile_ant
+from tests.env_helpers import random_actions, rollout, traces_equal
 
 NOISELESS = dict(pos_noise=0.0, vel_noise=0.0, force_noise=0.0)
-
-
-def random_actions(env, rng) -> np.ndarray:
-    return rng.uniform(-1, 1, (env.num_envs, env.num_agents, 2)).astype(np.float32)
-
-
-def rollout(env, steps: int, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    trace = [obs.copy()]
-    for _ in range(steps):
-        obs, rew, term, trunc, _ = env.step(random_actions(env, rng))
-        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
-    return trace
-
-
-def traces_equal(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 # ------------------------------------------------------------------------ the contract ---

@@ -11,30 +11,13 @@ import madrl_fast as mf
 from madrl_fast._native import ffi, lib
 from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.multiwalker import MultiwalkerConfig, to_struct
+from tests.env_helpers import rollout, traces_equal, zeros
 
 PRESETS = ("paper", "pettingzoo")
 HIP0, KNEE0, CONTACT0, HIP1, KNEE1, CONTACT1 = 4, 6, 8, 9, 11, 13
 LIDAR0, LEFT, RIGHT, PACKAGE = 14, 24, 26, 28
 HULL_TOP, PACKAGE_HALF_H = 9 / 30, 5 / 30
 TERRAIN_HEIGHT, LEG_H, LEG_DOWN, LIDAR_RANGE = 400 / 30 / 4, 34 / 30, -8 / 30, 160 / 30
-
-
-def zeros(env) -> np.ndarray:
-    return np.zeros((env.num_envs, env.num_agents, 4), np.float32)
-
-
-def rollout(env, steps: int, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    trace = [obs.copy()]
-    for _ in range(steps):
-        obs, rew, term, trunc, _ = env.step(rng.uniform(-1, 1, zeros(env).shape))
-        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
-    return trace
-
-
-def traces_equal(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 def run_until_done(env, policy, limit: int = 1000):

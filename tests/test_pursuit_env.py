@@ -7,22 +7,9 @@ import pytest
 
 import madrl_fast as mf
 from madrl_fast.envs.pursuit import PursuitState
+from tests.env_helpers import rollout, traces_equal
 
 SMALL = dict(n_pursuers=4, n_evaders=6)
-
-
-def rollout(env, steps: int, seed: int = 0):
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    trace = [obs.copy()]
-    for _ in range(steps):
-        obs, rew, term, trunc, _ = env.step(rng.integers(0, 5, (env.num_envs, env.num_agents)))
-        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
-    return trace
-
-
-def traces_equal(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 @pytest.mark.parametrize("preset", ["paper", "pettingzoo"])

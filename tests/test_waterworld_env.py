@@ -10,6 +10,7 @@ import pytest
 import madrl_fast as mf
 from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.waterworld import WaterworldState
+from tests.env_helpers import rollout, traces_equal, zeros
 
 SMALL = dict(n_pursuers=4, n_evaders=3, n_poison=3)
 K = 30  # n_sensors of the paper preset
@@ -21,24 +22,6 @@ R = 0.015  # pursuer radius; food 2R, poison 0.75R
 def f32(value: float) -> float:
     """A config value as the kernel sees it (the C config struct holds float32)."""
     return float(np.float32(value))
-
-
-def zeros(env) -> np.ndarray:
-    return np.zeros((env.num_envs, env.num_agents, 2), np.float32)
-
-
-def rollout(env, steps: int, seed: int = 0) -> list[np.ndarray]:
-    rng = np.random.default_rng(seed)
-    obs, _ = env.reset(seed=seed)
-    trace = [obs.copy()]
-    for _ in range(steps):
-        obs, rew, term, trunc, _ = env.step(rng.uniform(-1, 1, zeros(env).shape))
-        trace += [obs.copy(), rew.copy(), term.copy(), trunc.copy()]
-    return trace
-
-
-def traces_equal(a, b) -> bool:
-    return all(np.array_equal(x, y) for x, y in zip(a, b, strict=True))
 
 
 def states_equal(a: WaterworldState, b: WaterworldState) -> bool:
