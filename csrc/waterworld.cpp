@@ -643,13 +643,13 @@ class WaterworldWorld {
     }
   }
 
-  // Sorts the bucket slots of `g` within sensing reach of p into far and near
-  // lists (SenseClass::two_ray_d2) and returns their lengths.  Only the cells that meet the
-  // square of half-side reach around p are walked: the cells of one grid column are consecutive
-  // buckets, so each column is one contiguous run of slots.  Edge cells
-  // extend to infinity, as CellOf clamps, so items outside the unit square are still found.
-  // Each slot is written to both lists and counted in at most one, so nothing branches on the
-  // (unpredictable) outcome; with SSE2 two slots at a time.
+  // Sorts the bucket slots of `g` within sensing reach of p into far and near lists
+  // (SenseClass::two_ray_d2) and returns their lengths.  Only the cells that meet the square of
+  // half-side reach around p are walked: the cells of one grid column are consecutive buckets,
+  // so each column is one contiguous run of slots.  Edge cells extend to infinity, as CellOf
+  // clamps, so items outside the unit square are still found.  Each slot is written to both
+  // lists and counted in at most one, so nothing branches on the (unpredictable) outcome; with
+  // SSE2 two slots at a time.
   void Classify(const Group& g, const Vec2& p, const SenseClass& c, int* far, int* near,
                 int* n_far_out, int* n_near_out) const {
     const double r = c.reach * (1.0 + 1e-6) + 1e-9;
@@ -667,7 +667,8 @@ class WaterworldWorld {
       const int end = start[x * grid_y_ + y1];
       int k = start[x * grid_y_ + y0];
 #if defined(__SSE2__)
-      for (; k < end; k += 2) {  // reads one slot past end at most: the padding slot
+      // An odd run also reads slot `end` (another cell's, or the padding slot) and masks it out.
+      for (; k < end; k += 2) {
         const __m128d dx = _mm_sub_pd(_mm_loadu_pd(sx + k), px);
         const __m128d dy = _mm_sub_pd(_mm_loadu_pd(sy + k), py);
         const __m128d d2 = _mm_add_pd(_mm_mul_pd(dx, dx), _mm_mul_pd(dy, dy));
