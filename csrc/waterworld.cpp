@@ -166,7 +166,7 @@ void Fill(double* out, int n, double value) {
 // relative to the pursuer, and index (which only the exact scalar test reads).
 struct Candidate {
   double dx, dy, d2, rel_vx, rel_vy;
-  double j;
+  int j;
 };
 
 // The rays of a pursuer as coordinate arrays with one spare slot: slot k_rays repeats ray 0, so
@@ -203,13 +203,18 @@ struct RayFan {
 // tell apart from other doubles) never force them to be reloaded.
 class RaySearch {
  public:
-  RaySearch(const SenseClass& c, const RayFan& fan, double* best_s, double* best_index,
+  RaySearch(const SenseClass& c, const RayFan& fan, double* best_s, int* best_index,
             double* best_speed)
       : c_(c), ray_x_(fan.x.data()), ray_y_(fan.y.data()), angles_(fan.angle.data()),
         brackets_(fan.bracket.data()), k_rays_(fan.k), best_s_(best_s),
         best_index_(best_index), best_speed_(best_speed) {
-    Fill(best_s, k_rays_ + 1, kUnseen);
-    Fill(best_speed, k_rays_ + 1, 0.0);
+    Clear();
+  }
+
+  // Every ray unseen (on construction, and before the exact pass after a tie).
+  void Clear() {
+    Fill(best_s_, k_rays_ + 1, kUnseen);
+    Fill(best_speed_, k_rays_ + 1, 0.0);
   }
 
   // Whether a candidate at squared distance d2 can be seen at all, and if so whether only the
@@ -267,7 +272,7 @@ class RaySearch {
 
   // Folds the spare slot into ray 0 and says whether the results stand.  The SSE2 tests keep
   // no object indices, so an exact tie between two objects on one ray (which the lowest index
-  // must decide) makes this false; the caller then offers every candidate again through Restart
+  // must decide) makes this false; the caller then offers every candidate again through Clear
   // and OfferExact.  A tie of the same outcome (equal s and speed: one object seen through
   // slot 0 and the spare) needs no decision.
   bool Finish() {
@@ -291,10 +296,6 @@ class RaySearch {
   }
 
   // The exact pass after a tie: every ray for every candidate, with the lowest-index rule.
-  void Restart() {
-    Fill(best_s_, k_rays_ + 1, kUnseen);
-    Fill(best_speed_, k_rays_ + 1, 0.0);
-  }
   void OfferExact(const Candidate& o) {
     if (!InReach(o.d2)) return;
     for (int k = 0; k < k_rays_; ++k) TestExact(k, o);
@@ -349,7 +350,7 @@ class RaySearch {
   const int16_t* brackets_;
   const int k_rays_;
   double* best_s_;
-  double* best_index_;
+  int* best_index_;
   double* best_speed_;
   int ties_ = 0;  // lanes that met an exact tie (SSE2)
 };
@@ -362,8 +363,8 @@ class WaterworldWorld {
     InitGroup(&food_, cfg.n_evaders, 2.0 * r);
     InitGroup(&poison_, cfg.n_poison, 0.75 * r);
     const int k = cfg.n_sensors;
-    // The farthest a sensed centre can be: range + object radius along the ray, plus the ray's
-    // half-width across it.
+    // A bound on the farthest a sensed centre can be (range + object radius along the ray, plus
+    // the ray's half-width across it), for the grid's shape only.
     const double widest = std::max(r, std::max(2.0 * r, 0.75 * r));
     const double reach = cfg.sensor_range + 2.0 * widest + r;
     const int objects = cfg.n_pursuers + cfg.n_evaders + cfg.n_poison;
@@ -842,7 +843,7 @@ class WaterworldWorld {
       const Candidate the_obstacle{odx, ody, odx * odx + ody * ody, 0.0 - v.x, 0.0 - v.y, 0};
       obstacle.Offer(the_obstacle);
       if (!obstacle.Finish()) {
-        obstacle.Restart();
+        obstacle.Clear();
         obstacle.OfferExact(the_obstacle);
       }
       WriteClass(out, nullptr);  // the obstacle has no speed feature
@@ -878,8 +879,7 @@ class WaterworldWorld {
     auto candidate = [&](int slot_k) {
       const double dx = g.sx[slot_k] - p.x, dy = g.sy[slot_k] - p.y;
       const double rel_vx = g.svx[slot_k] - v.x, rel_vy = g.svy[slot_k] - v.y;
-      const double j = g.items[slot_k];
-      return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, j};
+      return Candidate{dx, dy, dx * dx + dy * dy, rel_vx, rel_vy, g.items[slot_k]};
     };
     auto bracket = [&](int slot_k) {
       return rays.BracketingRay(g.sx[slot_k] - p.x, g.sy[slot_k] - p.y);
@@ -903,7 +903,7 @@ class WaterworldWorld {
     }
     for (int q = 0; q < n_near; ++q) rays.OfferNear(first[q], last[q], candidate(near[q]));
     if (!rays.Finish()) {  // an exact tie: the whole class again, with the index rule
-      rays.Restart();
+      rays.Clear();
       for (int q = 0; q < n_far; ++q) rays.OfferExact(candidate(far[q]));
       for (int q = 0; q < n_near; ++q) rays.OfferExact(candidate(near[q]));
     }
@@ -919,7 +919,7 @@ class WaterworldWorld {
   int step_ = 0;
   // Per-step scratch, sized at construction.
   std::vector<double> best_s_, best_speed_;
-  std::vector<double> best_index_;
+  std::vector<int> best_index_;
   std::vector<int> far_, near_;  // bucket slots, per class and pursuer, with spares
   std::vector<int> window_first_, window_last_;  // the near slots' ray windows
   SenseClass sense_[4];  // indexed by kObstacle, kFood, kPoison, kPursuers
