@@ -644,29 +644,36 @@ class WaterworldWorld {
     }
   }
 
+  // Calls run(begin, end) for the bucket slots of `g` in each grid column of the cells that meet
+  // the square of half-side `reach` around p: the cells of one column are consecutive buckets,
+  // so they are one contiguous run of slots.  Edge cells extend to infinity, as CellOf clamps,
+  // so items outside the unit square are still found.
+  template <typename Run>
+  void ForColumnRuns(const Group& g, const Vec2& p, double reach, Run&& run) const {
+    const double r = reach * (1.0 + 1e-6) + 1e-9;
+    const int y0 = CellY(p.y - r), y1 = CellY(p.y + r) + 1;
+    const int* start = g.cell_start.data();
+    for (int x = CellX(p.x - r); x <= CellX(p.x + r); ++x)
+      run(start[x * grid_y_ + y0], start[x * grid_y_ + y1]);
+  }
+
   // Sorts the bucket slots of `g` within sensing reach of p into far and near lists
-  // (SenseClass::two_ray_d2) and returns their lengths.  Only the cells that meet the square of
-  // half-side reach around p are walked: the cells of one grid column are consecutive buckets,
-  // so each column is one contiguous run of slots.  Edge cells extend to infinity, as CellOf
-  // clamps, so items outside the unit square are still found.  Each slot is written to both
-  // lists and counted in at most one, so nothing branches on the (unpredictable) outcome; with
-  // SSE2 two slots at a time.
+  // (SenseClass::two_ray_d2) and returns their lengths.  Each slot is written to both lists and
+  // counted in at most one, so nothing branches on the (unpredictable) outcome; with SSE2 two
+  // slots at a time.
   void Classify(const Group& g, const Vec2& p, const SenseClass& c, int* far, int* near,
                 int* n_far_out, int* n_near_out) const {
-    const double r = c.reach * (1.0 + 1e-6) + 1e-9;
-    const int* start = g.cell_start.data();
     const double* sx = g.sx.data();
     const double* sy = g.sy.data();
-    const int x0 = CellX(p.x - r), x1 = CellX(p.x + r);
-    const int y0 = CellY(p.y - r), y1 = CellY(p.y + r) + 1;
+    // Counted in locals of the run: a counter the far/near stores might alias would live in
+    // memory.
     int n_far = 0, n_near = 0;
 #if defined(__SSE2__)
     const __m128d px = _mm_set1_pd(p.x), py = _mm_set1_pd(p.y);
     const __m128d reach2 = _mm_set1_pd(c.reach2), two_ray_d2 = _mm_set1_pd(c.two_ray_d2);
 #endif
-    for (int x = x0; x <= x1; ++x) {
-      const int end = start[x * grid_y_ + y1];
-      int k = start[x * grid_y_ + y0];
+    ForColumnRuns(g, p, c.reach, [&](int k, int end) {
+      int nf = n_far, nn = n_near;
 #if defined(__SSE2__)
       // An odd run also reads slot `end` (another cell's, or the padding slot) and masks it out.
       for (; k < end; k += 2) {
@@ -677,14 +684,14 @@ class WaterworldWorld {
         in &= k + 1 < end ? 3 : 1;
         const int is_far = in & _mm_movemask_pd(_mm_cmpgt_pd(d2, two_ray_d2));
         const int is_near = in & ~is_far;
-        far[n_far] = k;
-        near[n_near] = k;
-        n_far += is_far & 1;
-        n_near += is_near & 1;
-        far[n_far] = k + 1;
-        near[n_near] = k + 1;
-        n_far += is_far >> 1;
-        n_near += is_near >> 1;
+        far[nf] = k;
+        near[nn] = k;
+        nf += is_far & 1;
+        nn += is_near & 1;
+        far[nf] = k + 1;
+        near[nn] = k + 1;
+        nf += is_far >> 1;
+        nn += is_near >> 1;
       }
 #else
       for (; k < end; ++k) {
@@ -692,28 +699,26 @@ class WaterworldWorld {
         const double d2 = dx * dx + dy * dy;
         const bool in = d2 <= c.reach2;
         const bool is_far = d2 > c.two_ray_d2;
-        far[n_far] = k;
-        near[n_near] = k;
-        n_far += in & is_far;
-        n_near += in & !is_far;
+        far[nf] = k;
+        near[nn] = k;
+        nf += in & is_far;
+        nn += in & !is_far;
       }
 #endif
-    }
+      n_far = nf;
+      n_near = nn;
+    });
     *n_far_out = n_far;
     *n_near_out = n_near;
   }
 
   // Calls fn(slot) for every bucket slot of `g` in the cells that meet the square of half-side
-  // `reach` around p (contacts, far shorter than the sensing reach), one run per column.
+  // `reach` around p (contacts, far shorter than the sensing reach).
   template <typename Fn>
   void ForNear(const Group& g, const Vec2& p, double reach, Fn&& fn) const {
-    const double r = reach * (1.0 + 1e-6) + 1e-9;
-    const int y0 = CellY(p.y - r), y1 = CellY(p.y + r) + 1;
-    const int* start = g.cell_start.data();
-    for (int x = CellX(p.x - r); x <= CellX(p.x + r); ++x) {
-      const int end = start[x * grid_y_ + y1];
-      for (int k = start[x * grid_y_ + y0]; k < end; ++k) fn(k);
-    }
+    ForColumnRuns(g, p, reach, [&](int begin, int end) {
+      for (int k = begin; k < end; ++k) fn(k);
+    });
   }
 
   // Contact test of the reference (sqrt compared with the contact distance), behind a cheap
