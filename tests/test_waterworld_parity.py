@@ -112,9 +112,12 @@ def test_lockstep_parity(name: str) -> None:
     assert totals["food"] > 0 and totals["poison"] > 5 and totals["episodes"] >= 2, totals
 
 
+STATE_ARRAYS = ("pursuer_pos", "pursuer_vel", "food_pos", "food_vel", "poison_pos", "poison_vel")
+
+
 def assert_same_state(s, ref: ReferenceWaterworld) -> None:
     np.testing.assert_array_equal(s.obstacle, ref.obstacle)
-    for name in ("pursuer_pos", "pursuer_vel", "food_pos", "food_vel", "poison_pos", "poison_vel"):
+    for name in STATE_ARRAYS:
         np.testing.assert_array_equal(getattr(s, name), getattr(ref, name), err_msg=name)
     assert s.step == ref.step_count
 
@@ -131,9 +134,7 @@ TIE_OFFSETS = {"far": (0.17, 0.012), "near": (0.06, 0.02), "touching": (0.012, 0
 def reference_obs(config: dict, state) -> np.ndarray:
     """The reference's observation of ``state`` (touch flags 0, as after set_state)."""
     ref = ReferenceWaterworld(config, SEED, 0)
-    for name in ("obstacle", "pursuer_pos", "pursuer_vel", "food_pos", "food_vel"):
-        setattr(ref, name, np.array(getattr(state, name), np.float64))
-    for name in ("poison_pos", "poison_vel"):
+    for name in ("obstacle", *STATE_ARRAYS):
         setattr(ref, name, np.array(getattr(state, name), np.float64))
     zeros = [0.0] * ref.n_pursuers
     return ref.finish_obs(ref.observe(), zeros, zeros)
