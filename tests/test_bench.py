@@ -146,7 +146,10 @@ def test_unknown_task_is_an_argparse_error(capsys) -> None:
     assert "invalid choice" in err and "pursuit" in err
 
 
-@pytest.mark.parametrize("argv", [["--preset", "nope"], ["--num-envs", "0"], ["--seconds", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["--preset", "nope"], ["--num-envs", "0"], ["--seconds", "0"], ["--large-rounds", "0"]],
+)
 def test_bad_options_are_argparse_errors(argv: list[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         bench.run(["pursuit", "--quick", *argv])
