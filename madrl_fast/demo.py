@@ -37,7 +37,7 @@ def evaluate(env, policy, episodes: int) -> tuple[float, float, float]:
 
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("task", nargs="?", default="pursuit", choices=sorted(mf.REGISTRY))
+    parser.add_argument("task", nargs="?", default="pursuit", choices=mf.tasks())
     parser.add_argument("--preset", default="paper", choices=["paper", "pettingzoo"])
     parser.add_argument("--num-envs", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=64)

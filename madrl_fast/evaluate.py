@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from madrl_fast.heuristics import RandomPolicy
+from madrl_fast.heuristics import NoHeuristicError, RandomPolicy
 from madrl_fast.heuristics import make_policy as make_heuristic
 
 # A batch policy: obs (num_envs, n_agents, *obs_shape) -> actions in the env's dtype.  It may
@@ -188,7 +188,7 @@ def evaluate_all(
         results["policy"] = evaluate_policy(env, trained, episodes, seed)
     try:
         results["heuristic"] = evaluate_policy(env, make_heuristic(env, seed=seed), episodes, seed)
-    except TypeError:  # a task without a heuristic
+    except NoHeuristicError:
         results["heuristic"] = None
     results["random"] = evaluate_policy(env, RandomPolicy(env, seed=seed), episodes, seed)
     out = {k: results["policy"][k] for k in ("mean_return", "stderr", "episodes", "returns")}

@@ -71,6 +71,7 @@ from torch.utils.tensorboard import SummaryWriter
 from tqdm.auto import tqdm
 
 import madrl_fast as mf
+from madrl_fast import registry
 from madrl_fast.algos.trpo import TRPOConfig, grouped_trpo_step, trpo_step
 from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline, PerAgentBaselines
 from madrl_fast.evaluate import EVAL_SEED_KEY, MAX_EVAL_ENVS, TorchPolicy, evaluate_all
@@ -103,7 +104,7 @@ class TrainConfig:
     """PS-TRPO run settings (defaults: the paper's Pursuit experiment, spec 5.4)."""
 
     env: str = "pursuit"
-    """Task id, a key of madrl_fast.REGISTRY."""
+    """Task id, a key of madrl_fast.registry.TASKS."""
     preset: str | None = None
     """Env preset ("paper", "pettingzoo"); None = the env's default (paper)."""
     env_options: dict[str, Any] = field(default_factory=dict)
@@ -189,8 +190,8 @@ class TrainConfig:
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"TrainConfig.{name}: invalid value {getattr(self, name)!r}")
-        if self.env not in mf.REGISTRY:
-            raise ValueError(f"TrainConfig.env: unknown task {self.env!r}; {sorted(mf.REGISTRY)}")
+        if self.env not in registry.TASKS:
+            raise ValueError(f"TrainConfig.env: unknown task {self.env!r}; {sorted(registry.TASKS)}")
         if self.scheme == "centralized" and self.policy == "gru":
             raise ValueError("TrainConfig.policy: scheme 'centralized' supports 'mlp' or 'cnn'")
 

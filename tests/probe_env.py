@@ -15,7 +15,7 @@ optimum global return (sum over agents) is ``n_agents * max_cycles``.
 * ``image=True``: the observation is a ``(5, 5, n + A)`` image, the cue's and the agent's
   channels filled with ones (for CNN policies).
 
-Register in a test with ``monkeypatch.setitem(madrl_fast.REGISTRY, "probe", PROBE_ENTRY)``.
+Register in a test with ``monkeypatch.setitem(registry.TASKS, "probe", PROBE_SPEC)``.
 """
 
 from __future__ import annotations
@@ -25,7 +25,10 @@ import dataclasses
 import gymnasium as gym
 import numpy as np
 
-PROBE_ENTRY = "tests.probe_env:ProbeEnv"
+from madrl_fast import registry
+
+PROBE_SPEC = registry.env_spec("probe", "tests.probe_env:ProbeEnv")
+TEAM_SPEC = registry.env_spec("team", "tests.probe_env:TeamRewardProbeEnv")
 IMAGE_SIZE = 5
 
 
@@ -42,6 +45,8 @@ class ProbeConfig:
 
 class ProbeEnv:
     """``num_envs`` probe episodes stepped together (pure numpy; see the module docstring)."""
+
+    env_id = "probe"
 
     def __init__(self, num_envs: int = 1, seed: int = 0, num_threads: int = 1, **options):
         self.config = ProbeConfig(**options)
@@ -147,6 +152,8 @@ class TeamProbeConfig:
 class TeamRewardProbeEnv(ProbeEnv):
     """A probe without a ``local_ratio`` option (every agent gets the team reward, like Multi-Ant):
     its options are validated as the real envs do, so passing ``local_ratio`` is an error."""
+
+    env_id = "team"
 
     def __init__(self, num_envs: int = 1, seed: int = 0, num_threads: int = 1, **options):
         from madrl_fast.envs.base import apply_overrides

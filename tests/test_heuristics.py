@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
-from madrl_fast.heuristics import PursuitHeuristic, RandomPolicy, make_policy
+from madrl_fast.heuristics import RandomPolicy, make_policy
+from madrl_fast.heuristics.pursuit import PursuitHeuristic
 
 
 def mean_global_return(env, policy, episodes: int) -> tuple[float, float]:

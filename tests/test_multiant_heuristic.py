@@ -5,7 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 import madrl_fast as mf
-from madrl_fast.heuristics import MultiAntGait, RandomPolicy, make_policy
+from madrl_fast.heuristics import RandomPolicy, make_policy
+from madrl_fast.heuristics.multiant import MultiAntGait
 
 
 def mean_global_return(env, policy, episodes: int) -> tuple[float, float]:

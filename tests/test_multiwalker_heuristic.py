@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
-from madrl_fast.heuristics import MultiwalkerHeuristic, RandomPolicy, make_policy
+from madrl_fast.heuristics import RandomPolicy, make_policy
+from madrl_fast.heuristics.multiwalker import MultiwalkerHeuristic
 
 
 def push_off_obs() -> np.ndarray:

@@ -9,8 +9,7 @@ import gymnasium as gym
 import pytest
 import torch
 
-import madrl_fast as mf
-from madrl_fast import train
+from madrl_fast import registry, train
 from madrl_fast.nets import make_policy
 from madrl_fast.schemes import (
     ConcurrentPolicy,
@@ -19,7 +18,7 @@ from madrl_fast.schemes import (
     rollout_steps,
 )
 from madrl_fast.train import TrainConfig
-from tests.probe_env import PROBE_ENTRY
+from tests.probe_env import PROBE_SPEC, TEAM_SPEC
 
 OBS = gym.spaces.Box(-1.0, 1.0, (5,))
 DISCRETE, BOX = gym.spaces.Discrete(4), gym.spaces.Box(-1.0, 1.0, (2,))
@@ -27,7 +26,7 @@ DISCRETE, BOX = gym.spaces.Discrete(4), gym.spaces.Box(-1.0, 1.0, (2,))
 
 @pytest.fixture
 def probe(monkeypatch):
-    monkeypatch.setitem(mf.REGISTRY, "probe", PROBE_ENTRY)
+    monkeypatch.setitem(registry.TASKS, "probe", PROBE_SPEC)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -183,7 +182,7 @@ def test_memory_probe_defeats_a_feed_forward_policy(probe, tmp_path, capsys):
 
 
 def test_trainer_runs_a_task_without_a_reward_mix(monkeypatch, tmp_path, capsys):
-    monkeypatch.setitem(mf.REGISTRY, "team", "tests.probe_env:TeamRewardProbeEnv")
+    monkeypatch.setitem(registry.TASKS, "team", TEAM_SPEC)
     result = _probe_run(tmp_path, capsys, "shared", "mlp", {}, env="team", iterations=2)
     assert result["iteration"] == 2
     with pytest.raises(TypeError, match="unknown team probe option"):

@@ -89,11 +89,11 @@ class VecEnv:
         "autoreset_mode": AutoresetMode.SAME_STEP,
         "render_modes": ["rgb_array"],
     }
+    env_id: str = ""  # the task's id in madrl_fast.registry (set by every registered env class)
     num_envs: int
     num_agents: int
     agent_prefix: str = "agent"
     noop_action: Any = None  # an action that does nothing, where the task has one
-    adapter_preset = "pettingzoo"  # the preset the PettingZoo adapter uses by default
     single_observation_space: gym.Space
     single_action_space: gym.Space
 

@@ -201,9 +201,9 @@ class MultiAntState:
 class MultiAntEnv(VecEnv):
     """``num_envs`` Multi-Ant simulations stepped as one ``mujoco`` batch; see the module doc."""
 
+    env_id = "multiant"
     agent_prefix = "leg"
     noop_action = np.zeros(ACTION_DIM, np.float32)
-    adapter_preset = "paper"
     metadata = {**VecEnv.metadata, "render_fps": 10}
 
     def __init__(

@@ -268,6 +268,7 @@ class MultiwalkerProfile:
 class MultiwalkerEnv(NativeVecEnv):
     """``num_envs`` Multi-Walker envs stepped in one native call; see the module docstring."""
 
+    env_id = "multiwalker"
     kernel = "multiwalker"
     agent_prefix = "walker"
     noop_action = np.zeros(ACTION_DIM, np.float32)

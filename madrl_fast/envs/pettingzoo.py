@@ -2,7 +2,8 @@
 
 ``madrl_fast.pettingzoo_env("pursuit", preset="pettingzoo", render_mode="rgb_array", **options)``
 builds a :class:`ParallelAdapter`; ``options`` (``seed`` included, the construction seed) go to
-``madrl_fast.make(env_id, num_envs=1, ...)`` and the preset defaults to ``"pettingzoo"``.
+``madrl_fast.make(env_id, num_envs=1, ...)`` and the preset defaults to the task's registry entry
+(``adapter_preset``: ``"pettingzoo"`` where the task has that preset).
 
 Semantics:
 
@@ -29,6 +30,7 @@ from pettingzoo import AECEnv, ParallelEnv
 from pettingzoo.utils.conversions import parallel_to_aec
 
 import madrl_fast
+from madrl_fast import registry
 
 
 def _noop_action(vec: Any, space: gym.Space) -> Any:
@@ -44,7 +46,8 @@ class ParallelAdapter(ParallelEnv):
     """A PettingZoo ``ParallelEnv`` over env 0 of a ``num_envs=1`` madrl_fast vec env."""
 
     def __init__(self, env_id: str, render_mode: str | None = None, **kwargs: Any) -> None:
-        cls = madrl_fast._env_class(env_id)
+        spec = registry.task(env_id)
+        cls = registry.load(spec.env)
         render_modes = list(cls.metadata.get("render_modes", []))
         # Checked before the native env exists, so a bad call leaks nothing.
         if render_mode is not None and render_mode not in render_modes:
@@ -53,7 +56,8 @@ class ParallelAdapter(ParallelEnv):
             )
         if "num_envs" in kwargs:
             raise TypeError("num_envs is fixed to 1 for the PettingZoo adapter")
-        kwargs.setdefault("preset", cls.adapter_preset)
+        if spec.adapter_preset is not None:
+            kwargs.setdefault("preset", spec.adapter_preset)
         self.env_id = env_id
         self.render_mode = render_mode
         self.vec_env = madrl_fast.make(env_id, num_envs=1, **kwargs)

@@ -200,10 +200,10 @@ STATE_ARRAYS = (
 class WaterworldEnv(NativeVecEnv):
     """``num_envs`` Waterworld envs stepped in one native call; see the module docstring."""
 
+    env_id = "waterworld"
     kernel = "waterworld"
     agent_prefix = "pursuer"
     noop_action = np.zeros(ACTION_DIM, np.float32)
-    adapter_preset = "paper"
     metadata = {**NativeVecEnv.metadata, "render_fps": 15}
 
     def __init__(
