@@ -4,7 +4,9 @@ Both share one interface over agent-step rows (parameter sharing pools every age
 
 * ``fit(obs[N, *obs_shape], t[N], returns[N]) -> float``: regress the returns, report the MSE
   on the fitted rows afterwards;
-* ``predict(obs[N, *obs_shape], t[N]) -> values[N]`` float32, 0 before the first fit.
+* ``predict(obs[N, *obs_shape], t[N]) -> values[N]`` float32, 0 before the first fit;
+* ``state_dict()`` / ``load_state_dict(state)``: everything a fit continues from (tensors and
+  Python scalars only, for ``torch.load(weights_only=True)``).
 
 ``t`` is each row's time step within its episode (``rollout.episode_time_index``); the MLP
 ignores it.  Observations are flattened per row.
@@ -14,6 +16,7 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import torch
@@ -36,6 +39,11 @@ def _vector(x: np.ndarray, n: int, name: str) -> np.ndarray:
     if x.shape != (n,):
         raise ValueError(f"{name} must have shape {(n,)}, got {x.shape}")
     return x
+
+
+def _check_kind(state: dict[str, Any], kind: str) -> None:
+    if state.get("kind") != kind:
+        raise ValueError(f"baseline state of kind {state.get('kind')!r}, expected {kind!r}")
 
 
 def _ridge_solve(lhs: np.ndarray, rhs: np.ndarray) -> np.ndarray:
@@ -113,6 +121,16 @@ class LinearFeatureBaseline:
             )
         prediction = np.zeros_like(y) if self.coeffs is None else x @ self.coeffs
         return float(np.mean((prediction - y) ** 2))
+
+    def state_dict(self) -> dict[str, Any]:
+        coeffs = None if self.coeffs is None else torch.from_numpy(self.coeffs.copy())
+        return {"kind": "linear", "coeffs": coeffs, "reg_used": self.reg_used}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        _check_kind(state, "linear")
+        coeffs = state["coeffs"]
+        self.coeffs = None if coeffs is None else coeffs.numpy().astype(np.float64)
+        self.reg_used = state["reg_used"]
 
     def predict(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
         """(N,) float32 values of ``obs[N, *obs_shape]`` at times ``t[N]``; 0 before a fit."""
@@ -206,6 +224,26 @@ class MLPValueBaseline:
             mse = torch.mean((self.net(x).squeeze(-1) - y) ** 2).item()
         return mse * self.return_std**2
 
+    def state_dict(self) -> dict[str, Any]:
+        """Weights, optimiser, shuffling stream and target scaling: all a fit continues from."""
+        return {
+            "kind": "mlp",
+            "net": self.net.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "generator": self._generator.get_state(),
+            "return_mean": self.return_mean,
+            "return_std": self.return_std,
+            "fitted": self.fitted,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        _check_kind(state, "mlp")
+        self.net.load_state_dict(state["net"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self._generator.set_state(state["generator"])
+        self.return_mean, self.return_std = state["return_mean"], state["return_std"]
+        self.fitted = state["fitted"]
+
     def predict(self, obs: np.ndarray, t: np.ndarray | None = None) -> np.ndarray:
         """(N,) float32 values of ``obs[N, *obs_shape]``; 0 before the first fit."""
         x = self._inputs(obs)
@@ -243,6 +281,14 @@ class PerAgentBaselines:
             for j, b in enumerate(self.baselines)
         ]
         return float(np.mean(errors))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"kind": "per_agent", "agents": [b.state_dict() for b in self.baselines]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        _check_kind(state, "per_agent")
+        for b, agent_state in zip(self.baselines, state["agents"], strict=True):
+            b.load_state_dict(agent_state)
 
     def predict(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
         agents = self._split(len(obs))

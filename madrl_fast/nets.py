@@ -1,4 +1,4 @@
-"""Policy and value networks for the on-policy learners (spec section 5.3), pure PyTorch.
+"""Policy networks for the on-policy learners (spec section 5.3), pure PyTorch.
 
 Every network takes observations with any number of leading batch dimensions, e.g.
 ``(T, num_envs, n_agents, obs_dim)``: parameter sharing makes agents just more batch rows.
@@ -9,7 +9,6 @@ shape, so TRPO can call ``log_prob``, ``entropy`` and ``kl_divergence`` on them 
 ``MLPPolicy``      tanh MLP torso (paper: 100-50-25) + categorical or diagonal-Gaussian head
 ``CNNPolicy``      two VALID 3x3 convs (4, 8 channels, ReLU) on channel-last images + ReLU MLP
 ``GRUPolicy``      [obs, previous action] -> optional tanh MLP -> GRU cell (32) -> linear head
-``ValueMLP``       tanh MLP state-value function
 ``make_policy``    builds one of the above from Gymnasium spaces
 ``flat_params``    parameter vector helpers for TRPO (``set_flat_params``, ``flat_grad``)
 =================  ============================================================================
@@ -36,7 +35,6 @@ __all__ = [
     "GRUPolicy",
     "GaussianHead",
     "MLPPolicy",
-    "ValueMLP",
     "flat_grad",
     "flat_params",
     "make_policy",
@@ -458,24 +456,6 @@ class GRUPolicy(_Policy):
         return (dist, h) if return_state else dist
 
 
-class ValueMLP(nn.Module):
-    """State-value MLP: ``obs[..., obs_dim] -> V[...]``."""
-
-    def __init__(
-        self, obs_dim: int, hidden: Sequence[int] = (100, 50, 25), activation: str = "tanh"
-    ):
-        super().__init__()
-        self.obs_dim = _positive_int("obs_dim", obs_dim)
-        self.net = mlp(self.obs_dim, hidden, activation, out_dim=1)
-
-    def forward(self, obs: Tensor) -> Tensor:
-        """Maps ``obs[..., obs_dim]`` to values ``[...]``."""
-        ref = self.net[-1].weight
-        obs = torch.as_tensor(obs, dtype=ref.dtype, device=ref.device)
-        _check_trailing("obs", obs, (self.obs_dim,))
-        return self.net(obs).squeeze(-1)
-
-
 def make_policy(
     kind: str, observation_space: gym.spaces.Space, action_space: ActionSpace, **kw: Any
 ) -> nn.Module:
@@ -507,14 +487,15 @@ def _param_list(params: nn.Module | Iterable[Tensor]) -> list[Tensor]:
     return list(params.parameters()) if isinstance(params, nn.Module) else list(params)
 
 
-def flat_params(module: nn.Module) -> Tensor:
-    """All parameters of ``module`` concatenated into a detached copy ``[num_params]``."""
-    return torch.cat([p.detach().reshape(-1) for p in module.parameters()]).clone()
+def flat_params(params: nn.Module | Iterable[Tensor]) -> Tensor:
+    """All parameters of a module (or the given tensors) as one detached copy ``[num_params]``."""
+    return torch.cat([p.detach().reshape(-1) for p in _param_list(params)]).clone()
 
 
-def set_flat_params(module: nn.Module, flat: Tensor) -> None:
-    """Writes a ``[num_params]`` vector (as made by ``flat_params``) into ``module`` in place."""
-    params = list(module.parameters())
+def set_flat_params(params: nn.Module | Iterable[Tensor], flat: Tensor) -> None:
+    """Writes a ``[num_params]`` vector (as made by ``flat_params``) into the parameters of a
+    module (or the given tensors), in place."""
+    params = _param_list(params)
     total = sum(p.numel() for p in params)
     if flat.dim() != 1 or flat.numel() != total:
         raise ValueError(

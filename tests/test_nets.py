@@ -13,7 +13,6 @@ from madrl_fast.nets import (
     GaussianHead,
     GRUPolicy,
     MLPPolicy,
-    ValueMLP,
     flat_grad,
     flat_params,
     make_policy,
@@ -211,12 +210,7 @@ def test_gru_rollout_api() -> None:
 
 
 # ------------------------------------------------------------------------------------------------
-# value function and factory
-
-
-@pytest.mark.parametrize("batch", BATCHES)
-def test_value_mlp_shape(batch: tuple[int, ...]) -> None:
-    assert ValueMLP(9)(torch.randn(*batch, 9)).shape == batch
+# policy factory
 
 
 def test_make_policy_kinds() -> None:
@@ -306,13 +300,11 @@ BAD_ARGUMENTS = {
     "cnn not image": lambda: CNNPolicy((7, 7), DISCRETE),
     "gru hidden_size": lambda: GRUPolicy(4, DISCRETE, hidden_size=0),
     "gru feature_hidden": lambda: GRUPolicy(4, DISCRETE, feature_hidden=(0,)),
-    "value obs_dim": lambda: ValueMLP(0),
     "unknown kind": lambda: make_policy("lstm", gym.spaces.Box(0, 1, (4,)), DISCRETE),
     "mlp on image": lambda: make_policy("mlp", gym.spaces.Box(0, 1, (7, 7, 3)), DISCRETE),
     "cnn on vector": lambda: make_policy("cnn", gym.spaces.Box(0, 1, (148,)), DISCRETE),
     "discrete obs": lambda: make_policy("mlp", gym.spaces.Discrete(4), DISCRETE),
     "mlp obs dim": lambda: MLPPolicy(4, DISCRETE)(torch.zeros(2, 5)),
-    "value obs dim": lambda: ValueMLP(4)(torch.zeros(2, 5)),
 }
 
 

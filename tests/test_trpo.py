@@ -15,8 +15,8 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical, Distribution, Independent, Normal
 
-from madrl_fast.algos.trpo import (
-    TRPOConfig,
+from madrl_fast.algos.trpo_step import (
+    TRPOStepConfig,
     conjugate_gradient,
     grouped_conjugate_gradient,
     grouped_trpo_step,
@@ -173,7 +173,7 @@ def tiny_categorical() -> tuple[nn.Module, Tensor, Tensor]:
 def test_autograd_fvp_equals_kl_hessian_times_v() -> None:
     policy, obs, hessian = tiny_categorical()
     assert torch.linalg.eigvalsh(hessian).max() > 1e-2  # a non-trivial Fisher
-    config = TRPOConfig(cg_damping=0.1)
+    config = TRPOStepConfig(cg_damping=0.1)
     fvp = make_fisher_vector_product(policy, categorical_dist, obs, config)
     torch.manual_seed(2)
     for _ in range(3):
@@ -184,7 +184,7 @@ def test_autograd_fvp_equals_kl_hessian_times_v() -> None:
 def test_finite_difference_fvp_approximates_autograd() -> None:
     policy, obs, hessian = tiny_categorical()
     theta_old = flat(policy)
-    config = TRPOConfig(fvp="finite_difference", cg_damping=1e-5)
+    config = TRPOStepConfig(fvp="finite_difference", cg_damping=1e-5)
     fvp = make_fisher_vector_product(policy, categorical_dist, obs, config)
     torch.manual_seed(3)
     for scale in (1e-3, 1.0, 1e3):  # ε adapts to ‖v‖
@@ -205,8 +205,8 @@ def test_finite_difference_fvp_float32_mlp() -> None:
     v = 0.01 * torch.randn(flat(net).numel())
     # The autograd product first: the finite-difference probes write into the parameters, which
     # invalidates an autograd graph built before them.
-    exact = make_fisher_vector_product(net, dist_fn, obs, TRPOConfig())(v)
-    approx = make_fisher_vector_product(net, dist_fn, obs, TRPOConfig(fvp="finite_difference"))(v)
+    exact = make_fisher_vector_product(net, dist_fn, obs, TRPOStepConfig())(v)
+    approx = make_fisher_vector_product(net, dist_fn, obs, TRPOStepConfig(fvp="finite_difference"))(v)
     assert ((approx - exact).norm() / exact.norm()).item() < 1e-2
 
 
@@ -222,7 +222,7 @@ def test_step_respects_trust_region_and_improves(kind: str, fvp: str, dtype: tor
     problem = make_problem(kind, dtype=dtype)
     old_policy = copy.deepcopy(problem["policy"])
     before = surrogate_of(problem)
-    config = TRPOConfig(max_kl=0.01, fvp=fvp)
+    config = TRPOStepConfig(max_kl=0.01, fvp=fvp)
     info = trpo_step(**problem, config=config)
     assert info["status"] == "accepted" and info["step_accepted"]
     kl = policy_kl(kind, old_policy, problem["policy"], problem["batch"])
@@ -244,7 +244,7 @@ def test_tiny_trust_region(kind: str) -> None:
     problem = make_problem(kind, seed=5)
     old_policy = copy.deepcopy(problem["policy"])
     max_kl = 1e-6
-    info = trpo_step(**problem, config=TRPOConfig(max_kl=max_kl))
+    info = trpo_step(**problem, config=TRPOStepConfig(max_kl=max_kl))
     assert info["step_accepted"] and info["backtracks"] <= 1
     kl = policy_kl(kind, old_policy, problem["policy"], problem["batch"])
     assert kl <= max_kl * (1 + 1e-9)
@@ -275,7 +275,7 @@ def test_natural_gradient_direction() -> None:
     )
     # The softmax is invariant to shifting all logits, so F is singular: use the pseudo-inverse.
     natural = torch.linalg.pinv(hessian, hermitian=True, rtol=1e-10) @ g
-    config = TRPOConfig(max_kl=1e-8, cg_iters=20, cg_damping=0.0)
+    config = TRPOStepConfig(max_kl=1e-8, cg_iters=20, cg_damping=0.0)
     info = trpo_step(policy, categorical_dist, obs, actions, advantages, old_log_probs, config)
     assert info["step_accepted"]
     step = flat(policy) - theta_old
@@ -297,7 +297,7 @@ def test_masked_batch_ignores_padding() -> None:
         old_log_probs = dist.log_prob(actions)  # (T, B)
     advantages = torch.randn(T, B, dtype=torch.float64)
     padded_other = torch.where(mask, advantages, 1e3 * torch.randn(T, B, dtype=torch.float64))
-    config = TRPOConfig()
+    config = TRPOStepConfig()
 
     def run(o: Tensor, a: Tensor, adv: Tensor, logp: Tensor, m: Tensor | None) -> Tensor:
         p = copy.deepcopy(policy)
@@ -318,7 +318,7 @@ def test_zero_advantages_leave_policy_unchanged() -> None:
     problem = make_problem("categorical")
     theta_old = flat(problem["policy"])
     problem["advantages"] = torch.zeros_like(problem["advantages"])
-    info = trpo_step(**problem, config=TRPOConfig())
+    info = trpo_step(**problem, config=TRPOStepConfig())
     assert info["status"] == "zero_gradient" and not info["step_accepted"]
     assert info["grad_norm"] == 0.0 and info["kl"] == 0.0
     assert torch.equal(flat(problem["policy"]), theta_old)
@@ -328,7 +328,7 @@ def test_non_finite_advantages_are_reported() -> None:
     problem = make_problem("gaussian")
     theta_old = flat(problem["policy"])
     problem["advantages"][3] = float("nan")
-    info = trpo_step(**problem, config=TRPOConfig())
+    info = trpo_step(**problem, config=TRPOStepConfig())
     assert info["status"] == "non_finite_surrogate" and not info["step_accepted"]
     assert torch.equal(flat(problem["policy"]), theta_old)
 
@@ -352,7 +352,7 @@ def test_failed_line_search_restores_parameters(away: str) -> None:
         return Categorical(logits=logits)
 
     problem["dist_fn"] = jumpy_dist
-    info = trpo_step(**problem, config=TRPOConfig(max_backtracks=3))
+    info = trpo_step(**problem, config=TRPOStepConfig(max_backtracks=3))
     assert info["status"] == "line_search_failed" and not info["step_accepted"]
     assert info["backtracks"] == 3 and len(probes) == 4
     assert info["surrogate_after"] == info["surrogate_before"] and info["kl"] == 0.0
@@ -368,10 +368,10 @@ def test_subsampled_fisher_vector_products() -> None:
         return obs[: int(fraction * len(obs))]
 
     old_policy = copy.deepcopy(problem["policy"])
-    trpo_step(**problem, config=TRPOConfig(), subsample_fn=first_rows)
+    trpo_step(**problem, config=TRPOStepConfig(), subsample_fn=first_rows)
     assert calls == []  # fraction 1: the whole batch, subsample_fn unused
     problem["policy"] = copy.deepcopy(old_policy)
-    info = trpo_step(**problem, config=TRPOConfig(fvp_subsample=0.25), subsample_fn=first_rows)
+    info = trpo_step(**problem, config=TRPOStepConfig(fvp_subsample=0.25), subsample_fn=first_rows)
     assert calls == [(400, 0.25)]
     assert info["step_accepted"]
     assert policy_kl("gaussian", old_policy, problem["policy"], problem["batch"]) <= 0.01 + 1e-9
@@ -396,7 +396,7 @@ def test_subsample_with_mask_returns_sub_mask() -> None:
     old_policy = copy.deepcopy(policy)
     info = trpo_step(
         policy, categorical_dist, obs, actions, advantages, old_log_probs,
-        TRPOConfig(fvp_subsample=0.5), mask=mask, subsample_fn=sequences,
+        TRPOStepConfig(fvp_subsample=0.5), mask=mask, subsample_fn=sequences,
     )  # fmt: skip
     assert info["step_accepted"]
     with torch.no_grad():
@@ -428,7 +428,7 @@ def test_bandit_learns_best_arm() -> None:
             old_log_probs = dist.log_prob(actions)
         reward = (actions == 2).double()  # only arm 2 pays
         info = trpo_step(
-            policy, bandit_dist, n, actions, reward - reward.mean(), old_log_probs, TRPOConfig()
+            policy, bandit_dist, n, actions, reward - reward.mean(), old_log_probs, TRPOStepConfig()
         )
         assert info["kl"] <= 0.01 + 1e-12
     assert torch.softmax(policy.logits, -1)[2].item() > 0.9
@@ -436,16 +436,16 @@ def test_bandit_learns_best_arm() -> None:
 
 def test_invalid_inputs() -> None:
     with pytest.raises(ValueError, match="max_kl"):
-        TRPOConfig(max_kl=0.0)
+        TRPOStepConfig(max_kl=0.0)
     with pytest.raises(ValueError, match="fvp"):
-        TRPOConfig(fvp="exact")  # type: ignore[arg-type]
+        TRPOStepConfig(fvp="exact")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="fvp_subsample"):
-        TRPOConfig(fvp_subsample=0.0)
+        TRPOStepConfig(fvp_subsample=0.0)
     problem = make_problem("categorical", n=16)
     with pytest.raises(ValueError, match="advantages"):
-        trpo_step(**{**problem, "advantages": problem["advantages"][:8]}, config=TRPOConfig())
+        trpo_step(**{**problem, "advantages": problem["advantages"][:8]}, config=TRPOStepConfig())
     with pytest.raises(ValueError, match="actions"):  # (16, 1) would broadcast to (16, 16)
-        trpo_step(**{**problem, "actions": problem["actions"][:, None]}, config=TRPOConfig())
+        trpo_step(**{**problem, "actions": problem["actions"][:, None]}, config=TRPOStepConfig())
 
 
 # ---------------------------------------------------------------------------------------------
@@ -472,7 +472,7 @@ def test_grouped_step_equals_separate_steps(fvp: str) -> None:
         old_log_probs = dist.log_prob(actions)
     # Group 1 gets zero advantages: it must stay put while the others move.
     advantages = torch.randn(N, G, dtype=torch.float64) * torch.tensor([1.0, 0.0, 2.0])
-    config = TRPOConfig(max_kl=0.01, fvp=fvp, cg_damping=1e-3)
+    config = TRPOStepConfig(max_kl=0.01, fvp=fvp, cg_damping=1e-3)
     info = grouped_trpo_step(
         policy, lambda net, b: net(b), obs, actions, advantages, old_log_probs, config
     )
@@ -520,5 +520,5 @@ def test_grouped_step_needs_a_leading_group_axis() -> None:
             torch.zeros(4, dtype=torch.long),
             torch.ones(4),
             torch.zeros(4),
-            TRPOConfig(),
+            TRPOStepConfig(),
         )

@@ -1,662 +1,336 @@
-"""Trust region policy optimisation: the update core of PS-TRPO (spec 5.4, paper Algorithm 1).
+"""PS-TRPO: the TRPO learner (paper Algorithm 1, spec 5.2 and 5.4) over the three schemes.
 
-One call of ``trpo_step`` maximises the surrogate
+``python -m madrl_fast.train --algo trpo ...`` (the default); every :class:`TRPOConfig` field is
+a flag.  One ``update(batch)``, on ``T`` collected steps of every env:
 
-    L(θ) = mean_i [ π_θ(a_i | o_i) / π_old(a_i | o_i) · Â_i ]
+1. predict the baseline on the batch *before* refitting it, GAE(γ, λ), standardise (over the
+   whole batch, or per agent for ``concurrent``);
+2. the TRPO step of the scheme (``madrl_fast.schemes``, ``algos.trpo_step``): ``shared`` pools
+   every agent-step into one batch; ``concurrent`` gives each agent's weights its own trust
+   region (``grouped_trpo_step``); ``centralized`` steps the joint (factored) policy on
+   env-steps with the team-mean reward.  Recurrent policies are unrolled over the whole
+   ``(T, E, A)`` buffer from the carried state, with the episode starts inside it resetting it;
+3. refit the baseline on the discounted returns (the linear baseline sees each row's time step
+   within its episode, which the batch carries).
 
-subject to the trust region  mean_i KL(π_old(·|o_i) ‖ π_θ(·|o_i)) ≤ Δ:
-
-1. g = ∇L(θ_old), the policy gradient;
-2. s ≈ F⁻¹ g by conjugate gradient, where F (the Fisher information, i.e. the Hessian of the mean
-   KL at θ_old) is only touched through Fisher-vector products F·v;
-3. the full step β·s with β = sqrt(2Δ / sᵀFs) puts the quadratic model of the KL on the boundary;
-4. a backtracking line search shrinks the step by ``backtrack_ratio`` until the surrogate improves
-   and the mean KL is within Δ; if no point passes, the old parameters are restored.
-
-The step is architecture-agnostic: the caller passes ``dist_fn(policy, batch)``, which returns a
-``torch.distributions.Distribution`` whose batch shape is the shape of the per-sample quantities
-(``actions``' batch shape, ``advantages``, ``old_log_probs``, ``mask``): ``(N,)`` for pooled
-agent-steps, ``(T, B)`` for padded recurrent sequences.  With a ``mask`` every mean (surrogate,
-KL) is a masked mean, so padded entries have no effect (they must hold finite values).
-
-Parameter sharing needs nothing special here: agents are just more rows of the batch.
+``T = ceil(batch_size / (num_envs * n_agents))`` for ``shared`` (the batch counts agent-steps),
+``ceil(batch_size / num_envs)`` for ``concurrent`` and ``centralized`` (env steps, spec 5.2).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, ClassVar, Literal
 
+import numpy as np
 import torch
-from torch import Tensor, nn
-from torch.distributions import Distribution, kl_divergence
+from torch import nn
+from torch.distributions import Independent
 
-DistFn = Callable[[nn.Module, Any], Distribution]
-SubsampleFn = Callable[[Any, float], Any]
+from madrl_fast.actors import TorchActor
+from madrl_fast.algos.base import EnvSpec, LearnerConfig
+from madrl_fast.algos.trpo_step import TRPOStepConfig, grouped_trpo_step, trpo_step
+from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline, PerAgentBaselines
+from madrl_fast.rollout import (
+    RolloutBuffer,
+    bootstrap_values,
+    discounted_returns,
+    flat,
+    gae,
+    standardize,
+)
+from madrl_fast.schemes import (
+    SCHEMES,
+    build_scheme_policy,
+    joint_observation_space,
+    learner_view,
+    rollout_steps,
+)
+from madrl_fast.seeding import seed_for
+from madrl_fast.sources.batch import Batch
+
+Baseline = LinearFeatureBaseline | MLPValueBaseline | PerAgentBaselines
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass
-class TRPOConfig:
-    """Hyper-parameters of one TRPO update (defaults: spec 5.4)."""
+class TRPOConfig(LearnerConfig):
+    """PS-TRPO settings (defaults: the paper's Pursuit experiment, spec 5.4)."""
 
+    scheme: Literal["shared", "concurrent", "centralized"] = "shared"
+    """Multi-agent scheme: one shared policy, one policy per agent, or one joint policy."""
+    policy: Literal["mlp", "cnn", "gru"] = "mlp"
+    """Policy network ("cnn" needs an image obs_layout; "gru" is a GRU-32 on [obs, prev action])."""
+    hidden: tuple[int, ...] = (100, 50, 25)
+    """Hidden layer widths of the policy (for "gru": its feature MLP before the GRU)."""
+    batch_size: int = 24000
+    """Agent-steps per iteration (paper 24000); the rollout is ceil(batch / (envs * agents))."""
+    gamma: float = 0.99
+    """Discount (paper 0.99; the REF runner's default was 0.95)."""
+    gae_lambda: float = 0.99
+    """GAE lambda (REF runner default)."""
+    baseline: Literal["linear", "mlp"] = "linear"
+    """Value baseline: REF's linear feature regression or a 100-50-25 tanh MLP."""
+    bootstrap_truncation: bool = False
+    """GAE bootstraps V(final_obs) at max_cycles time-outs (REF: no; baseline targets never do)."""
     max_kl: float = 0.01
-    """Trust-region radius Δ: bound on the mean KL(π_old ‖ π_θ) after the step."""
+    """TRPO trust-region radius on the mean KL."""
     cg_iters: int = 10
-    """Conjugate-gradient iterations for s ≈ F⁻¹ g."""
+    """Conjugate-gradient iterations."""
     cg_damping: float = 1e-5
-    """Damping added to the Fisher-vector product, F·v + damping·v (second library: 1e-2)."""
-    backtrack_ratio: float = 0.8
-    """Factor by which the line search shrinks the step after each rejected point."""
-    max_backtracks: int = 15
-    """Most shrinks of the step: the full step and up to this many shorter ones are tried."""
-    fvp_subsample: float = 1.0
-    """Fraction of the batch used for Fisher-vector products (needs a ``subsample_fn``)."""
+    """Damping of the Fisher-vector product."""
     fvp: Literal["autograd", "finite_difference"] = "autograd"
-    """Fisher-vector product by double backprop, or by finite differences of the KL gradient."""
-    fd_epsilon: float = 1e-5
-    """Base epsilon of the finite-difference product (spec: 1e-5 on the recurrent path)."""
+    """Fisher-vector products by double backprop, or by finite differences (REF's GRU path)."""
 
     def __post_init__(self) -> None:
+        self.hidden = tuple(self.hidden)  # JSON and argparse give lists
         checks = {
+            "batch_size": _is_int(self.batch_size) and self.batch_size >= 1,
+            "cg_iters": _is_int(self.cg_iters) and self.cg_iters >= 1,
+            "gamma": 0.0 <= self.gamma <= 1.0,
+            "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
             "max_kl": self.max_kl > 0,
-            "cg_iters": self.cg_iters >= 1,
             "cg_damping": self.cg_damping >= 0,
-            "backtrack_ratio": 0 < self.backtrack_ratio < 1,
-            "max_backtracks": self.max_backtracks >= 0,
-            "fvp_subsample": 0 < self.fvp_subsample <= 1,
+            "baseline": self.baseline in ("linear", "mlp"),
+            "policy": self.policy in ("mlp", "cnn", "gru"),
+            "scheme": self.scheme in SCHEMES,
             "fvp": self.fvp in ("autograd", "finite_difference"),
-            "fd_epsilon": self.fd_epsilon > 0,
+            "hidden": all(_is_int(h) and h >= 1 for h in self.hidden),
         }
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"TRPOConfig.{name}: invalid value {getattr(self, name)!r}")
+        if self.scheme == "centralized" and self.policy == "gru":
+            raise ValueError("TRPOConfig.policy: scheme 'centralized' supports 'mlp' or 'cnn'")
 
-
-# ---------------------------------------------------------------------------------------------
-# Flat parameter vectors.  TRPO works in the space of all trainable parameters concatenated in
-# ``policy.parameters()`` order; these helpers convert between that vector (P,) and the tensors.
-# ---------------------------------------------------------------------------------------------
-
-
-def _flat_params(params: Sequence[Tensor]) -> Tensor:
-    """Copy of the parameters as one vector (P,)."""
-    return torch.cat([p.detach().reshape(-1) for p in params]).clone()
-
-
-def _set_flat_params(params: Sequence[Tensor], flat: Tensor) -> None:
-    """Writes the vector ``flat`` (P,) into the parameters, in place."""
-    offset = 0
-    with torch.no_grad():
-        for p in params:
-            n = p.numel()
-            p.copy_(flat[offset : offset + n].view_as(p))
-            offset += n
-
-
-def _flat_grad(
-    output: Tensor,
-    params: Sequence[Tensor],
-    create_graph: bool = False,
-    retain_graph: bool | None = None,
-) -> Tensor:
-    """∇ output w.r.t. the parameters as one vector (P,); parameters it ignores get zeros.
-
-    ``retain_graph`` defaults to ``create_graph``, as in ``torch.autograd.grad``: a gradient that
-    is itself differentiated later needs the forward graph kept.
-    """
-    grads = torch.autograd.grad(
-        output, params, create_graph=create_graph, retain_graph=retain_graph, allow_unused=True
-    )
-    return torch.cat(
-        [
-            (torch.zeros_like(p) if g is None else g).reshape(-1)
-            for p, g in zip(params, grads, strict=True)
-        ]
-    )
-
-
-# ---------------------------------------------------------------------------------------------
-# Surrogate and mean KL.
-# ---------------------------------------------------------------------------------------------
-
-
-def _masked_mean(x: Tensor, mask: Tensor | None) -> Tensor:
-    """Mean of ``x`` over the entries where ``mask`` is set (weights, if float); scalar."""
-    if mask is None:
-        return x.mean()
-    m = mask.to(x.dtype)
-    return (x * m).sum() / m.sum().clamp_min(torch.finfo(x.dtype).tiny)
-
-
-def _surrogate(
-    dist: Distribution,
-    actions: Tensor,
-    advantages: Tensor,
-    old_log_probs: Tensor,
-    mask: Tensor | None,
-) -> Tensor:
-    """L = mean[exp(log π_θ(a) − log π_old(a)) · Â]; scalar."""
-    ratio = torch.exp(dist.log_prob(actions) - old_log_probs)  # batch shape
-    return _masked_mean(ratio * advantages, mask)
-
-
-def _mean_kl(old_dist: Distribution, dist: Distribution, mask: Tensor | None) -> Tensor:
-    """mean KL(π_old ‖ π_θ); ``old_dist`` is detached, so only π_θ carries gradients."""
-    return _masked_mean(kl_divergence(old_dist, dist), mask)
-
-
-# ---------------------------------------------------------------------------------------------
-# Conjugate gradient.
-# ---------------------------------------------------------------------------------------------
-
-
-def conjugate_gradient(
-    Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
-) -> Tensor:
-    """Approximately solves A x = b for a symmetric positive-definite A known only through A·v.
-
-    Args:
-        Avp: the matrix-vector product v (P,) -> A v (P,).
-        b: right-hand side (P,).
-        iters: most iterations (= calls of ``Avp``); exact after P iterations in exact arithmetic.
-        tol: stop once the squared residual ‖b − A x‖² falls below this.
-
-    Returns:
-        x (P,), starting from x = 0.  Stops early if the curvature pᵀAp along a search direction
-        is not positive (A not positive-definite there, e.g. through round-off).
-    """
-    x = torch.zeros_like(b)
-    r = b.clone()  # residual b − A x
-    p = b.clone()  # search direction, A-conjugate to the previous ones
-    rr = torch.dot(r, r)
-    for _ in range(iters):
-        if rr < tol:
-            break
-        Ap = Avp(p)
-        curvature = torch.dot(p, Ap)
-        if not curvature > 0:
-            break
-        alpha = rr / curvature
-        x = x + alpha * p
-        r = r - alpha * Ap
-        rr_next = torch.dot(r, r)
-        p = r + (rr_next / rr) * p
-        rr = rr_next
-    return x
-
-
-# ---------------------------------------------------------------------------------------------
-# Fisher-vector product.
-# ---------------------------------------------------------------------------------------------
-
-
-def make_fisher_vector_product(
-    policy: nn.Module,
-    dist_fn: DistFn,
-    batch: Any,
-    config: TRPOConfig,
-    mask: Tensor | None = None,
-) -> Callable[[Tensor], Tensor]:
-    """Returns v (P,) -> F v + damping·v at the policy's current parameters θ_old.
-
-    F is the Hessian of the mean KL(π_old ‖ π_θ) at θ = θ_old, π_old being the policy's
-    distribution on ``batch`` when this is called (it is the Fisher information there).
-
-    ``config.fvp == "autograd"``: double backprop, F v = ∇(∇KL · v).  The graph of ∇KL is built
-    once and reused by every call; it stays valid only while the parameters are unchanged
-    (autograd refuses a graph whose saved tensors were modified in place).
-
-    ``config.fvp == "finite_difference"``: F v ≈ (∇KL(θ_old + εv) − ∇KL(θ_old)) / ε with π_old
-    held fixed; ε = fd_epsilon · (1 + ‖θ_old‖) / ‖v‖, i.e. the probe lies at a distance relative
-    to the parameters' size (a step of fixed absolute size drowns in float32 round-off).  Each call
-    runs ``dist_fn`` once and leaves the parameters exactly at θ_old.
-    """
-    params = [p for p in policy.parameters() if p.requires_grad]
-    damping = config.cg_damping
-    with torch.no_grad():
-        old_dist = dist_fn(policy, batch)
-
-    def kl_grad(create_graph: bool) -> Tensor:
-        kl = _mean_kl(old_dist, dist_fn(policy, batch), mask)
-        return _flat_grad(kl, params, create_graph=create_graph)  # (P,)
-
-    if config.fvp == "autograd":
-        grad_kl = kl_grad(create_graph=True)  # (P,), differentiable w.r.t. θ
-
-        def autograd_fvp(v: Tensor) -> Tensor:
-            Fv = _flat_grad(torch.dot(grad_kl, v.detach()), params, retain_graph=True)
-            return Fv + damping * v
-
-        return autograd_fvp
-
-    theta_old = _flat_params(params)  # (P,)
-    scale = config.fd_epsilon * (1.0 + theta_old.norm().item())
-    grad_kl_old = kl_grad(create_graph=False)  # (P,), ≈ 0: θ_old minimises the KL
-
-    def finite_difference_fvp(v: Tensor) -> Tensor:
-        v_norm = v.norm().item()
-        if v_norm == 0.0:
-            return torch.zeros_like(v)
-        eps = scale / v_norm
-        try:
-            _set_flat_params(params, theta_old + eps * v)
-            grad_kl_probe = kl_grad(create_graph=False)
-        finally:
-            _set_flat_params(params, theta_old)
-        return (grad_kl_probe - grad_kl_old) / eps + damping * v
-
-    return finite_difference_fvp
-
-
-# ---------------------------------------------------------------------------------------------
-# The TRPO step.
-# ---------------------------------------------------------------------------------------------
-
-
-def _check_shapes(dist: Distribution, actions: Tensor, **tensors: Tensor | None) -> None:
-    """Per-sample inputs must match the batch shape (broadcasting would silently mix rows)."""
-    shape = dist.batch_shape
-    with torch.no_grad():
-        tensors = {"log_prob(actions)": dist.log_prob(actions), **tensors}
-    for name, t in tensors.items():
-        if t is not None and t.shape != shape:
+    def check(self, spec: EnvSpec) -> None:
+        shape = spec.observation_space.shape
+        if self.policy == "cnn" and len(shape) != 3:
             raise ValueError(
-                f"trpo_step: {name} has shape {tuple(t.shape)}, expected the distribution's "
-                f"batch shape {tuple(shape)}"
+                f"TRPOConfig.policy: 'cnn' needs image observations (H, W, C), the task gives "
+                f"{shape}; choose an image layout (Pursuit: --env-option obs_layout=image_yx)"
+            )
+        if self.policy != "cnn" and len(shape) != 1:
+            raise ValueError(
+                f"TRPOConfig.policy: {self.policy!r} needs vector observations, the task gives "
+                f"{shape}; use --policy cnn"
             )
 
-
-def _evaluate(
-    policy: nn.Module,
-    dist_fn: DistFn,
-    batch: Any,
-    old_dist: Distribution,
-    actions: Tensor,
-    advantages: Tensor,
-    old_log_probs: Tensor,
-    mask: Tensor | None,
-) -> tuple[float, float] | None:
-    """(surrogate, mean KL) at the current parameters, or None where either is not finite.
-
-    A ``ValueError`` counts as not finite: distributions validating their arguments raise it on
-    NaN parameters.  ``dist_fn`` already ran at θ_old, so a bug in it cannot hide here.
-    """
-    with torch.no_grad():
-        try:
-            dist = dist_fn(policy, batch)
-            surrogate = _surrogate(dist, actions, advantages, old_log_probs, mask).item()
-            kl = _mean_kl(old_dist, dist, mask).item()
-        except ValueError:
-            return None
-    if not (math.isfinite(surrogate) and math.isfinite(kl)):
-        return None
-    return surrogate, kl
-
-
-def trpo_step(
-    policy: nn.Module,
-    dist_fn: DistFn,
-    batch: Any,
-    actions: Tensor,
-    advantages: Tensor,
-    old_log_probs: Tensor,
-    config: TRPOConfig,
-    mask: Tensor | None = None,
-    subsample_fn: SubsampleFn | None = None,
-) -> dict:
-    """One TRPO update of ``policy``'s trainable parameters, in place.
-
-    Args:
-        policy: the module whose trainable parameters θ are updated.
-        dist_fn: ``dist_fn(policy, batch)`` -> π_θ(·|o) with batch shape S, e.g. (N,) or (T, B).
-        batch: whatever ``dist_fn`` needs (observations, previous actions, initial hidden state).
-        actions: (*S, *event_shape) actions taken.
-        advantages: (*S,) advantage estimates Â.
-        old_log_probs: (*S,) log π_old(a) recorded when the actions were sampled.
-        config: hyper-parameters (``TRPOConfig``).
-        mask: optional (*S,) bool/float validity of each entry (padded recurrent batches).
-        subsample_fn: ``subsample_fn(batch, fraction)`` returns the part of the batch used for
-            Fisher-vector products when ``config.fvp_subsample < 1``; with a ``mask`` it returns
-            ``(sub_batch, sub_mask)``.  Without it the whole batch is used.
-
-    Returns:
-        Diagnostics (Python scalars): ``surrogate_before``, ``surrogate_after``, ``improvement``
-        (after − before), ``expected_improvement`` (gᵀ·full step, the linear prediction),
-        ``kl`` (mean KL between the old and the final policy), ``step_accepted``, ``backtracks``
-        (shrinks before the accepted point; ``max_backtracks`` if none), ``grad_norm`` (‖g‖),
-        ``step_norm`` (‖θ_new − θ_old‖) and ``status``: ``"accepted"``, ``"line_search_failed"``,
-        ``"zero_gradient"``, ``"non_finite_surrogate"``, ``"non_finite_gradient"`` or
-        ``"non_finite_step"``.  Except for ``"accepted"`` the parameters are left unchanged.
-    """
-    params = [p for p in policy.parameters() if p.requires_grad]
-    if not params:
-        raise ValueError("trpo_step: the policy has no trainable parameters")
-    advantages = advantages.detach()
-    old_log_probs = old_log_probs.detach()
-    theta_old = _flat_params(params)  # (P,)
-
-    with torch.no_grad():
-        old_dist = dist_fn(policy, batch)
-    _check_shapes(old_dist, actions, advantages=advantages, old_log_probs=old_log_probs, mask=mask)
-
-    # 1. Policy gradient g = ∇L(θ_old).
-    surrogate = _surrogate(dist_fn(policy, batch), actions, advantages, old_log_probs, mask)
-    g = _flat_grad(surrogate, params)  # (P,)
-    surrogate_before = surrogate.item()
-    grad_norm = g.norm().item()
-    info: dict[str, Any] = {
-        "surrogate_before": surrogate_before,
-        "surrogate_after": surrogate_before,
-        "improvement": 0.0,
-        "expected_improvement": 0.0,
-        "kl": 0.0,
-        "step_accepted": False,
-        "backtracks": 0,
-        "grad_norm": grad_norm,
-        "step_norm": 0.0,
-    }
-    if not math.isfinite(surrogate_before):
-        return {**info, "status": "non_finite_surrogate"}
-    if not math.isfinite(grad_norm):
-        return {**info, "status": "non_finite_gradient"}
-    if grad_norm == 0.0:
-        return {**info, "status": "zero_gradient"}
-
-    # 2. Natural-gradient direction s ≈ F⁻¹ g.  CG runs on the unit vector g/‖g‖ so that its
-    # absolute tolerance means the same for any gradient size; β rescales the step anyway.
-    fvp_batch, fvp_mask = batch, mask
-    if subsample_fn is not None and config.fvp_subsample < 1.0:
-        sub = subsample_fn(batch, config.fvp_subsample)
-        fvp_batch, fvp_mask = sub if mask is not None else (sub, None)
-    fvp = make_fisher_vector_product(policy, dist_fn, fvp_batch, config, fvp_mask)
-    s = conjugate_gradient(fvp, g / grad_norm, config.cg_iters)  # (P,)
-
-    # 3. Full step on the boundary of the quadratic trust region: ½ (βs)ᵀ F (βs) = Δ.
-    sFs = torch.dot(s, fvp(s)).item()
-    del fvp  # frees the double-backprop graph before the line search
-    if not (math.isfinite(sFs) and sFs > 0.0):
-        return {**info, "status": "non_finite_step"}
-    full_step = math.sqrt(2.0 * config.max_kl / sFs) * s  # (P,)
-    expected_improvement = torch.dot(g, full_step).item()
-    if not (torch.isfinite(full_step).all() and math.isfinite(expected_improvement)):
-        return {**info, "status": "non_finite_step"}
-    info["expected_improvement"] = expected_improvement
-
-    # 4. Backtracking line search from the full step.
-    for backtracks in range(config.max_backtracks + 1):
-        step = config.backtrack_ratio**backtracks * full_step
-        _set_flat_params(params, theta_old + step)
-        candidate = _evaluate(
-            policy, dist_fn, batch, old_dist, actions, advantages, old_log_probs, mask
+    def step_config(self) -> TRPOStepConfig:
+        return TRPOStepConfig(
+            max_kl=self.max_kl, cg_iters=self.cg_iters, cg_damping=self.cg_damping, fvp=self.fvp
         )
-        if candidate is None:
-            continue
-        surrogate_after, kl = candidate
-        if surrogate_after > surrogate_before and kl <= config.max_kl:
+
+
+class TRPOLearner:
+    """PS-TRPO over one scheme (``algos.base.Learner``)."""
+
+    config_class: ClassVar[type[LearnerConfig]] = TRPOConfig
+    metric_fields: ClassVar[tuple[str, ...]] = (
+        "kl",  # mean KL(old || new) of the TRPO step
+        "surrogate_improvement",  # surrogate after - before
+        "line_search",  # trpo_step status ("accepted", "line_search_failed", ...)
+        "backtracks",  # line-search shrinks before the accepted point
+        "entropy",  # mean policy entropy on the batch before the step
+        "baseline_mse",  # baseline fit error on this batch's returns
+    )
+
+    def __init__(self, config: TRPOConfig, spec: EnvSpec, seed: int) -> None:
+        config.check(spec)
+        self.config = config
+        self.spec = spec
+        self._policy = build_scheme_policy(
+            config.scheme,
+            config.policy,
+            spec.observation_space,
+            spec.action_space,
+            spec.n_agents,
+            config.hidden,
+        )
+        self.baseline = self._build_baseline(seed)
+        self.step_config = config.step_config()
+
+    def _build_baseline(self, seed: int) -> Baseline:
+        """One baseline on agent rows (shared), one per agent (concurrent), or one on joint
+        observations (centralized)."""
+        config, spec = self.config, self.spec
+        space = spec.observation_space
+        if config.scheme == "centralized":
+            space = joint_observation_space(space, spec.n_agents)
+
+        def one(baseline_seed: int) -> LinearFeatureBaseline | MLPValueBaseline:
+            if config.baseline == "linear":
+                return LinearFeatureBaseline()
+            return MLPValueBaseline(math.prod(space.shape), seed=baseline_seed)
+
+        if config.scheme == "concurrent":
+            return PerAgentBaselines([one(seed_for(seed, j)) for j in range(spec.n_agents)])
+        return one(seed)
+
+    @property
+    def policy(self) -> nn.Module:
+        return self._policy
+
+    def steps_per_iteration(self, num_envs: int) -> int:
+        return rollout_steps(self.config.scheme, self.config.batch_size, num_envs, self.spec.n_agents)
+
+    def actor(self, mode: str = "stochastic", **options: Any) -> TorchActor:
+        return TorchActor(self._policy, self.spec.action_space, mode, **options)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"policy": self._policy.state_dict(), "baseline": self.baseline.state_dict()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self._policy.load_state_dict(state["policy"])
+        self.baseline.load_state_dict(state["baseline"])
+
+    def update(self, batch: Batch) -> dict[str, Any]:
+        config, buffer = self.config, batch.buffer
+        T, E = buffer.T, buffer.num_envs
+        # 1. Advantages with the baseline as fitted on the previous batches.
+        view = learner_view(config.scheme, buffer)  # per agent-step, or joint per env-step
+        G = view.n_agents
+        t_index = batch.time_index
+        obs_rows = flat(view.obs)  # (T * E * G, *obs_shape)
+        t_rows = flat(t_index, G)
+        values = self.baseline.predict(obs_rows, t_rows).reshape(T, E, G)
+        next_values = bootstrap_values(
+            view, self.baseline.predict, t_index, config.bootstrap_truncation
+        )
+        advantages, _ = gae(
+            view.rewards,
+            values,
+            next_values,
+            buffer.terminated,
+            buffer.truncated,
+            config.gamma,
+            config.gae_lambda,
+            config.bootstrap_truncation,
+        )
+        advantages = self._standardize(advantages)  # (T, E, G)
+
+        # 2. The scheme's TRPO step.
+        step, entropy = self._trpo_update(buffer, advantages, batch.carry)
+
+        # 3. Refit the baseline on discounted reward-to-go.  The buffer's end is no episode
+        # end: episodes still running there continue from V(last_obs), as in GAE.
+        returns = discounted_returns(
+            view.rewards,
+            buffer.terminated,
+            buffer.truncated,
+            config.gamma,
+            tail_values=next_values[-1],
+        )
+        baseline_mse = self.baseline.fit(obs_rows, t_rows, flat(returns))
+        return {**step, "entropy": entropy, "baseline_mse": baseline_mse}
+
+    def _standardize(self, advantages: np.ndarray) -> np.ndarray:
+        """Over the whole batch, or per agent for ``concurrent`` (each agent's own learner)."""
+        if self.config.scheme != "concurrent":
+            return standardize(advantages)
+        mean = advantages.mean(axis=(0, 1), keepdims=True)
+        return (advantages - mean) / (advantages.std(axis=(0, 1), keepdims=True) + 1e-8)
+
+    def _trpo_update(
+        self,
+        buffer: RolloutBuffer,
+        advantages: np.ndarray,
+        carry: dict[str, torch.Tensor] | None,
+    ) -> tuple[dict[str, Any], float]:
+        """The scheme's TRPO step on this buffer; returns (metrics of the step, entropy before).
+
+        ``advantages``: (T, E, A) per agent-step, or (T, E, 1) for ``centralized``.
+        """
+        policy, scheme = self._policy, self.config.scheme
+        T, E, A = buffer.T, buffer.num_envs, buffer.n_agents
+        if policy.recurrent:  # sequences over the whole buffer: batch shape (T, E, A)
+            batch: Any = _sequence_batch(buffer, carry)
+            lead: tuple[int, ...] = (T, E)
+
+            def per_agent(net: nn.Module, b: Any) -> Any:
+                return net(**b)
+
+        else:  # independent steps: batch shape (T * E, A)
+            batch = torch.from_numpy(buffer.obs.reshape(T * E, A, *buffer.obs_shape))
+            lead = (T * E,)
+
+            def per_agent(net: nn.Module, b: Any) -> Any:
+                return net(b)
+
+        actions = torch.from_numpy(buffer.actions.reshape(*lead, A, *buffer.action_shape))
+        old_log_probs = torch.from_numpy(buffer.log_probs.reshape(*lead, A))
+        adv = torch.from_numpy(advantages.astype(np.float32))
+        with torch.no_grad():
+            entropy = per_agent(policy, batch).entropy().mean().item()
+
+        if scheme == "concurrent":
+            step = grouped_trpo_step(
+                policy,
+                per_agent,
+                batch,
+                actions,
+                adv.reshape(*lead, A),
+                old_log_probs,
+                self.step_config,
+            )
+            accepted = step["accepted"]
             return {
-                **info,
-                "surrogate_after": surrogate_after,
-                "improvement": surrogate_after - surrogate_before,
-                "kl": kl,
-                "step_accepted": True,
-                "backtracks": backtracks,
-                "step_norm": step.norm().item(),
-                "status": "accepted",
-            }
-    _set_flat_params(params, theta_old)
-    return {**info, "backtracks": config.max_backtracks, "status": "line_search_failed"}
+                "kl": step["kl_max"],
+                "surrogate_improvement": step["improvement_mean"],
+                "line_search": "accepted" if accepted == A else f"accepted {accepted}/{A}",
+                "backtracks": max(step["backtracks"]),
+            }, entropy
+
+        if scheme == "centralized":  # the joint policy: product over the agent axis
+
+            def dist_fn(net: nn.Module, b: Any) -> Any:
+                return Independent(per_agent(net, b), 1)
+
+            step = trpo_step(
+                policy,
+                dist_fn,
+                batch,
+                actions,
+                adv.reshape(lead),
+                old_log_probs.sum(dim=-1),
+                self.step_config,
+            )
+        else:  # shared: agents are batch rows
+            step = trpo_step(
+                policy,
+                per_agent,
+                batch,
+                actions,
+                adv.reshape(*lead, A),
+                old_log_probs,
+                self.step_config,
+            )
+        return {
+            "kl": step["kl"],
+            "surrogate_improvement": step["improvement"],
+            "line_search": step["status"],
+            "backtracks": step["backtracks"],
+        }, entropy
 
 
-# ---------------------------------------------------------------------------------------------
-# Grouped TRPO: independent updates of G policies held as one batched module (concurrent scheme).
-# ---------------------------------------------------------------------------------------------
-
-
-def _group_flat(tensors: Sequence[Tensor], groups: int) -> Tensor:
-    """Per-parameter tensors with a leading group axis -> one (G, P_g) matrix."""
-    return torch.cat([t.reshape(groups, -1) for t in tensors], dim=1)
-
-
-def _group_unflat(flat: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
-    """Inverse of ``_group_flat`` for the shapes of ``params``."""
-    out, offset = [], 0
-    for p in params:
-        n = p[0].numel()
-        out.append(flat[:, offset : offset + n].reshape(p.shape))
-        offset += n
-    return out
-
-
-def _group_means(x: Tensor, mask: Tensor | None) -> Tensor:
-    """Means of ``x[..., G]`` over every axis but the last (the group axis), masked; (G,)."""
-    x = x.reshape(-1, x.shape[-1])
-    if mask is None:
-        return x.mean(dim=0)
-    m = mask.reshape(-1, x.shape[-1]).to(x.dtype)
-    return (x * m).sum(dim=0) / m.sum(dim=0).clamp_min(torch.finfo(x.dtype).tiny)
-
-
-def _group_grad(output: Tensor, params: Sequence[Tensor], create_graph: bool = False) -> Tensor:
-    """∇ output as (G, P_g); ``output`` is a sum of per-group terms, so row j is group j's."""
-    grads = torch.autograd.grad(
-        output, params, create_graph=create_graph, retain_graph=create_graph, allow_unused=True
-    )
-    groups = params[0].shape[0]
-    return _group_flat(
-        [torch.zeros_like(p) if g is None else g for p, g in zip(params, grads, strict=True)],
-        groups,
-    )
-
-
-def _grouped_fd_fvp(
-    kl_sum_fn: Callable[[], Tensor], params: Sequence[Tensor], config: TRPOConfig
-) -> Callable[[Tensor], Tensor]:
-    """Finite-difference products per group, (∇KL_j(θ_j + ε_j v_j) − ∇KL_j(θ_j)) / ε_j, with
-    ε_j relative to ‖θ_j‖ as in ``make_fisher_vector_product``; all groups probed at once."""
-    groups = params[0].shape[0]
-    theta_old = _group_flat([p.detach() for p in params], groups).clone()
-    scale = config.fd_epsilon * (1.0 + theta_old.norm(dim=1))  # (G,)
-    grad_old = _group_grad(kl_sum_fn(), params)
-
-    def set_params(flat: Tensor) -> None:
-        with torch.no_grad():
-            for p, value in zip(params, _group_unflat(flat, params), strict=True):
-                p.copy_(value)
-
-    def fvp(v: Tensor) -> Tensor:
-        norm = v.norm(dim=1)
-        eps = torch.where(norm > 0, scale / torch.where(norm > 0, norm, 1.0), 0.0)[:, None]
-        try:
-            set_params(theta_old + eps * v)
-            grad_probe = _group_grad(kl_sum_fn(), params)
-        finally:
-            set_params(theta_old)
-        safe = torch.where(eps > 0, eps, 1.0)
-        return torch.where(eps > 0, (grad_probe - grad_old) / safe, 0.0) + config.cg_damping * v
-
-    return fvp
-
-
-def _grouped_fvp(
-    kl_sum: Tensor, params: Sequence[Tensor], damping: float
-) -> Callable[[Tensor], Tensor]:
-    """v (G, P_g) -> F_j v_j + damping v_j per row, from the summed per-group KL.
-
-    The groups share no parameters, so the Hessian of the summed KL is block-diagonal and one
-    double-backprop pass yields every block's product.  The graph of ∇KL is built once and
-    reused, valid while the parameters are unchanged.
-    """
-    grad_kl = _group_grad(kl_sum, params, create_graph=True)  # (G, P_g)
-    groups = params[0].shape[0]
-
-    def fvp(v: Tensor) -> Tensor:
-        grads = torch.autograd.grad(
-            (grad_kl * v.detach()).sum(), params, retain_graph=True, allow_unused=True
-        )
-        zeros = [
-            torch.zeros_like(p) if gr is None else gr for p, gr in zip(params, grads, strict=True)
-        ]
-        return _group_flat(zeros, groups) + damping * v
-
-    return fvp
-
-
-def grouped_conjugate_gradient(
-    Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
-) -> Tensor:
-    """``conjugate_gradient`` run independently on each row of ``b`` (G, P) for a block-diagonal A.
-
-    ``Avp`` maps (G, P) -> (G, P), row j being A_j v_j.  Each row has its own step sizes, and a
-    row stops (keeps its x) once its residual is below ``tol`` or its curvature is not positive.
-    """
-    x = torch.zeros_like(b)
-    r, p = b.clone(), b.clone()
-    rr = (r * r).sum(dim=1)  # (G,)
-    active = torch.ones(len(b), dtype=torch.bool, device=b.device)
-    for _ in range(iters):
-        active = active & (rr >= tol)
-        if not active.any():
-            break
-        Ap = Avp(p)
-        curvature = (p * Ap).sum(dim=1)
-        active = active & (curvature > 0)
-        alpha = torch.where(active, rr / torch.where(active, curvature, 1.0), 0.0)[:, None]
-        x = x + alpha * p
-        r = r - alpha * Ap
-        rr_next = (r * r).sum(dim=1)
-        beta = torch.where(active, rr_next / torch.where(active, rr, 1.0), 0.0)[:, None]
-        p = torch.where(active[:, None], r + beta * p, p)
-        rr = torch.where(active, rr_next, rr)
-    return x
-
-
-def grouped_trpo_step(
-    policy: nn.Module,
-    dist_fn: DistFn,
-    batch: Any,
-    actions: Tensor,
-    advantages: Tensor,
-    old_log_probs: Tensor,
-    config: TRPOConfig,
-    mask: Tensor | None = None,
-) -> dict:
-    """G independent TRPO updates at once, one per group of parameters (concurrent learners).
-
-    Every trainable parameter of ``policy`` has a leading group axis G (policy j's weights are
-    ``p[j]``), and ``dist_fn(policy, batch)`` returns a distribution whose batch shape ends with
-    G, group j's entries depending on ``p[j]`` only.  Because the groups share no parameters the
-    Fisher matrix is block-diagonal, so one autograd pass of the summed KL yields every block's
-    Fisher-vector product; conjugate gradient, the KL-boundary scaling and the backtracking line
-    search then run per group (each group accepts the first of its points that improves its own
-    surrogate within its own KL bound).  The result equals G separate ``trpo_step`` calls.
-
-    Args: as ``trpo_step``; ``advantages``, ``old_log_probs`` and ``mask`` have shape (*S, G).
-
-    Returns:
-        Per-group lists ``kl``, ``improvement``, ``backtracks``, ``step_accepted``, ``status``
-        (``"accepted"`` or ``"line_search_failed"``, else a reason as in ``trpo_step``), plus
-        ``kl_mean``, ``kl_max``, ``improvement_mean`` and ``accepted`` (how many groups moved).
-    """
-    params = [p for p in policy.parameters() if p.requires_grad]
-    if not params:
-        raise ValueError("grouped_trpo_step: the policy has no trainable parameters")
-    groups = params[0].shape[0]
-    if any(p.dim() == 0 or p.shape[0] != groups for p in params):
-        raise ValueError("grouped_trpo_step: every parameter needs the same leading group axis")
-    advantages, old_log_probs = advantages.detach(), old_log_probs.detach()
-    theta_old = _group_flat([p.detach() for p in params], groups).clone()  # (G, P_g)
-
-    def set_params(flat: Tensor) -> None:
-        with torch.no_grad():
-            for p, value in zip(params, _group_unflat(flat, params), strict=True):
-                p.copy_(value)
-
-    with torch.no_grad():
-        old_dist = dist_fn(policy, batch)
-    _check_shapes(old_dist, actions, advantages=advantages, old_log_probs=old_log_probs, mask=mask)
-    if old_dist.batch_shape[-1] != groups:
-        raise ValueError(
-            f"grouped_trpo_step: the batch shape {tuple(old_dist.batch_shape)} must end with the "
-            f"{groups} groups"
-        )
-
-    def surrogates(dist: Distribution) -> Tensor:  # (G,)
-        ratio = torch.exp(dist.log_prob(actions) - old_log_probs)
-        return _group_means(ratio * advantages, mask)
-
-    def kls(dist: Distribution) -> Tensor:  # (G,)
-        return _group_means(kl_divergence(old_dist, dist), mask)
-
-    surrogate = surrogates(dist_fn(policy, batch))
-    g = _group_grad(surrogate.sum(), params)  # (G, P_g)
-    before = surrogate.detach()
-    before_list = before.tolist()
-    grad_norm = g.norm(dim=1)  # (G,)
-    status = ["pending"] * groups
-    for j in range(groups):
-        if not math.isfinite(before_list[j]):
-            status[j] = "non_finite_surrogate"
-        elif not math.isfinite(grad_norm[j].item()):
-            status[j] = "non_finite_gradient"
-        elif grad_norm[j].item() == 0.0:
-            status[j] = "zero_gradient"
-    live = torch.tensor([s == "pending" for s in status])
-    g = torch.where(live[:, None], g, 0.0)
-
-    if config.fvp == "autograd":
-        fvp = _grouped_fvp(kls(dist_fn(policy, batch)).sum(), params, config.cg_damping)
-    else:
-        fvp = _grouped_fd_fvp(lambda: kls(dist_fn(policy, batch)).sum(), params, config)
-    unit = g / torch.where(live, grad_norm, 1.0)[:, None]
-    s = grouped_conjugate_gradient(fvp, unit, config.cg_iters)  # (G, P_g)
-    sFs = (s * fvp(s)).sum(dim=1)
-    del fvp  # frees the double-backprop graph before the line search
-    for j in range(groups):
-        if status[j] == "pending" and not (math.isfinite(sFs[j].item()) and sFs[j].item() > 0):
-            status[j] = "non_finite_step"
-    live = torch.tensor([st == "pending" for st in status])
-    scale = torch.where(live, torch.sqrt(2.0 * config.max_kl / torch.where(live, sFs, 1.0)), 0.0)
-    full_step = scale[:, None] * s  # (G, P_g)
-
-    # Line search: every pending group tries its next shorter point each round.
-    accepted_step = torch.zeros_like(full_step)
-    kl_final = torch.zeros(groups, dtype=theta_old.dtype)
-    after = before.clone()
-    backtracks = [0] * groups
-    for k in range(config.max_backtracks + 1):
-        pending = torch.tensor([st == "pending" for st in status])
-        if not pending.any():
-            break
-        trial = torch.where(pending[:, None], config.backtrack_ratio**k * full_step, accepted_step)
-        set_params(theta_old + trial)
-        with torch.no_grad():
-            try:
-                dist = dist_fn(policy, batch)
-                cand_surr, cand_kl = surrogates(dist), kls(dist)
-            except ValueError:
-                continue
-        for j in torch.nonzero(pending).flatten().tolist():
-            sj, kj = cand_surr[j].item(), cand_kl[j].item()
-            ok = math.isfinite(sj) and math.isfinite(kj)
-            if ok and sj > before_list[j] and kj <= config.max_kl:
-                status[j], backtracks[j] = "accepted", k
-                accepted_step[j], kl_final[j], after[j] = trial[j], kj, sj
-    for j, st in enumerate(status):
-        if st == "pending":
-            status[j], backtracks[j] = "line_search_failed", config.max_backtracks
-    set_params(theta_old + accepted_step)
-    kl_list = kl_final.tolist()
-    improvement = (after - before).tolist()
+def _sequence_batch(
+    buffer: RolloutBuffer, carry: dict[str, torch.Tensor]
+) -> dict[str, torch.Tensor]:
+    """The recurrent policy's inputs for the whole buffer, reconstructed from what the actor
+    saw: each step's previous action is the buffer's previous row (the carried one at row 0),
+    and an episode starts after every end (at row 0: where the actor had a reset pending)."""
+    actions = torch.from_numpy(buffer.actions)  # (T, E, A, ...)
+    prev = torch.cat([carry["prev_action"][None].to(actions.dtype), actions[:-1]])
+    ends = torch.from_numpy(buffer.dones)  # (T, E)
+    starts = torch.cat([carry["pending_reset"][None], ends[:-1]])  # (T, E)
+    A = buffer.n_agents
     return {
-        "kl": kl_list,
-        "improvement": improvement,
-        "backtracks": backtracks,
-        "step_accepted": [st == "accepted" for st in status],
-        "status": status,
-        "kl_mean": float(sum(kl_list) / groups),
-        "kl_max": float(max(kl_list)),
-        "improvement_mean": float(sum(improvement) / groups),
-        "accepted": sum(st == "accepted" for st in status),
+        "obs": torch.from_numpy(buffer.obs),
+        "prev_actions": prev,
+        "starts": starts[:, :, None].expand(-1, -1, A),
+        "initial_state": carry["state"],
     }

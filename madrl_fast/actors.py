@@ -1,0 +1,158 @@
+"""Actors: a torch policy as a numpy batch policy, for collection and evaluation.
+
+A learner hands the runner an actor (``Learner.actor(mode)``); sample sources call
+``actor.act(obs) -> (actions, log_probs)`` every step and ``actor.reset(mask)`` where episodes
+end; evaluation calls ``actor(obs) -> actions``.  One class covers the four ways a policy is
+played:
+
+===================  =========================================================================
+``stochastic``       sample the policy's distribution (on-policy collection, REF evaluation)
+``deterministic``    its mode (greedy for a categorical head, the mean for a Gaussian one)
+``epsilon_greedy``   the mode, replaced by a uniform random action with probability epsilon
+                     (PS-DQN's exploration; Discrete actions)
+``noise``            the mode plus N(0, noise_std²) per action value, clipped to the action box
+                     (PS-DDPG's exploration; Box actions)
+===================  =========================================================================
+
+The policy is a scheme policy (``madrl_fast.schemes``): ``obs[E, A, ...]`` -> a distribution with
+batch shape ``(E, A)``.  A recurrent one keeps its hidden state and previous action per agent
+here; ``reset(mask)`` (every env for ``None``) makes the next step start an episode (zero state,
+zero previous action), as the env's same-step autoreset requires.  Discrete actions come back as
+int32 (the env's dtype), Box actions as float32, unclipped in the stochastic and deterministic
+modes (the env clips, or, as REF, does not).
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import gymnasium as gym
+import numpy as np
+import torch
+from torch import nn
+
+ActorMode = Literal["stochastic", "deterministic", "epsilon_greedy", "noise"]
+ACTOR_MODES: tuple[str, ...] = ("stochastic", "deterministic", "epsilon_greedy", "noise")
+
+
+class TorchActor:
+    """Numpy batch interface to a torch policy: env-dtype actions and their log-probs.
+
+    ``log_probs`` are the policy's log-probabilities of the actions returned (meaningful for
+    ``stochastic``; the other modes report them for the action actually played, unclipped).
+    ``generator`` drives the epsilon and noise draws (``None``: torch's global generator).
+    """
+
+    def __init__(
+        self,
+        policy: nn.Module,
+        action_space: gym.Space,
+        mode: ActorMode = "stochastic",
+        epsilon: float = 0.0,
+        noise_std: float = 0.0,
+        generator: torch.Generator | None = None,
+    ):
+        if mode not in ACTOR_MODES:
+            raise ValueError(f"mode must be one of {ACTOR_MODES}, got {mode!r}")
+        self.discrete = isinstance(action_space, gym.spaces.Discrete)
+        if mode == "epsilon_greedy" and not self.discrete:
+            raise ValueError("mode 'epsilon_greedy' needs a Discrete action space")
+        if mode == "noise" and self.discrete:
+            raise ValueError("mode 'noise' needs a Box action space")
+        if not 0.0 <= epsilon <= 1.0:
+            raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
+        if not noise_std >= 0.0:
+            raise ValueError(f"noise_std must be >= 0, got {noise_std!r}")
+        self.policy = policy
+        self.mode = mode
+        self.epsilon = float(epsilon)
+        self.noise_std = float(noise_std)
+        self.generator = generator
+        self.action_space = action_space
+        self.dtype = np.int32 if self.discrete else np.float32
+        self.action_shape = tuple(action_space.shape)
+        if not self.discrete:
+            self._low = torch.as_tensor(action_space.low, dtype=torch.float32)
+            self._high = torch.as_tensor(action_space.high, dtype=torch.float32)
+        self.recurrent = bool(getattr(policy, "recurrent", False))
+        # Recurrent carry (set on the first call): state [E, A, H], previous actions, and the
+        # envs whose next step starts an episode.
+        self.state: torch.Tensor | None = None
+        self.prev_action: np.ndarray | None = None
+        self.pending_reset: np.ndarray | None = None
+
+    @property
+    def deterministic(self) -> bool:
+        return self.mode == "deterministic"
+
+    def reset_carry(self, num_envs: int, n_agents: int) -> None:
+        """A fresh recurrent carry for num_envs envs: zero state, every env starting."""
+        self.state = self.policy.initial_state(num_envs)
+        dtype = np.int64 if self.discrete else np.float32
+        self.prev_action = np.zeros((num_envs, n_agents, *self.action_shape), dtype)
+        self.pending_reset = np.ones(num_envs, bool)
+
+    def _choose(self, dist: torch.distributions.Distribution) -> torch.Tensor:
+        if self.mode == "stochastic":
+            return dist.sample()
+        actions = dist.mode
+        if self.mode == "epsilon_greedy" and self.epsilon > 0:
+            shape = actions.shape
+            explore = torch.rand(shape, generator=self.generator) < self.epsilon
+            random = torch.randint(0, int(self.action_space.n), shape, generator=self.generator)
+            actions = torch.where(explore, random, actions)
+        elif self.mode == "noise" and self.noise_std > 0:
+            noise = torch.randn(actions.shape, generator=self.generator) * self.noise_std
+            actions = torch.maximum(torch.minimum(actions + noise, self._high), self._low)
+        return actions
+
+    def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(actions[E, A, ...], log_probs[E, A] float32) for obs[E, A, *obs_shape]."""
+        with torch.no_grad():
+            if self.recurrent:
+                if self.state is None:
+                    self.reset_carry(obs.shape[0], obs.shape[1])
+                dist, self.state = self.policy.step(
+                    torch.as_tensor(obs),
+                    torch.from_numpy(self.prev_action),
+                    self.state,
+                    torch.from_numpy(self.pending_reset),
+                )
+            else:
+                dist = self.policy(torch.as_tensor(obs))
+            actions = self._choose(dist)
+            log_probs = dist.log_prob(actions)
+        if self.recurrent:
+            self.prev_action[:] = actions.numpy()
+            self.pending_reset[:] = False
+        return actions.numpy().astype(self.dtype), log_probs.numpy()
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.act(obs)[0]
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Recurrent: the envs under ``mask`` (every env for ``None``) start an episode next."""
+        if self.pending_reset is None:
+            return  # not started yet: the first step starts every episode anyway
+        if mask is None:
+            self.pending_reset[:] = True
+        else:
+            self.pending_reset |= np.asarray(mask, bool)
+
+    def carry_state(self) -> dict[str, torch.Tensor] | None:
+        """The recurrent carry as tensors (for checkpoints), or None."""
+        if self.state is None:
+            return None
+        return {
+            "state": self.state.clone(),
+            "prev_action": torch.from_numpy(self.prev_action.copy()),
+            "pending_reset": torch.from_numpy(self.pending_reset.copy()),
+        }
+
+    def load_carry_state(self, carry: dict[str, torch.Tensor] | None) -> None:
+        if carry is None:
+            self.state = self.prev_action = self.pending_reset = None
+            return
+        self.state = carry["state"].clone()
+        self.prev_action = carry["prev_action"].numpy().copy()
+        self.pending_reset = carry["pending_reset"].numpy().copy()

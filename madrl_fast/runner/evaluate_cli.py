@@ -1,0 +1,48 @@
+"""``python -m madrl_fast.evaluate RUN_DIR``: a run's checkpoint against the heuristic and random."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all, format_table
+from madrl_fast.runner.loop import load_run
+from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point; returns the result written to the JSON file."""
+    parser = argparse.ArgumentParser(
+        prog="python -m madrl_fast.evaluate",
+        description="Evaluate a training run's checkpoint against the heuristic and random.",
+    )
+    parser.add_argument("run_dir", help="run directory holding config.json and checkpoint.pt")
+    parser.add_argument("--episodes", type=int, default=None, help="default: the run's")
+    parser.add_argument("--seed", type=int, default=None, help="default: derived from the run's")
+    parser.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None)
+    parser.add_argument("--json", default=None, help="default: RUN_DIR/eval_cli.json")
+    args = parser.parse_args(argv)
+
+    try:
+        loaded = load_run(args.run_dir)
+    except (FileNotFoundError, ValueError) as e:
+        parser.error(str(e))
+    run, learner, checkpoint = loaded["run"], loaded["learner"], loaded["checkpoint"]
+    episodes = run.eval_episodes if args.episodes is None else args.episodes
+    if episodes < 1:
+        parser.error("--episodes must be >= 1")
+    deterministic = run.eval_deterministic if args.deterministic is None else args.deterministic
+    mode = "deterministic" if deterministic else "stochastic"
+    seed = seed_for(run.seed, EVAL_SEED_KEY) if args.seed is None else args.seed
+    with run.make_env(min(episodes, MAX_EVAL_ENVS)) as env:
+        result = evaluate_all(env, lambda: learner.actor(mode), episodes, seed, deterministic)
+    result["iteration"] = checkpoint["runner"]["iteration"]
+    result["agent_steps"] = checkpoint["runner"]["agent_steps"]
+    print(f"{args.run_dir}: iteration {result['iteration']}, {result['agent_steps']} agent-steps")
+    print(format_table(result))
+    path = Path(args.json) if args.json else Path(args.run_dir) / "eval_cli.json"
+    path.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"wrote {path}")
+    return result

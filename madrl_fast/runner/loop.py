@@ -1,0 +1,338 @@
+"""The training loop, independent of the algorithm: ``train(run_config, learner_config)``.
+
+Each iteration the sample source collects ``learner.steps_per_iteration(num_envs)`` steps of
+every env with the learner's stochastic actor, the learner updates on them, and the runner
+writes the metrics row, the TensorBoard scalars, the progress line and (every
+``checkpoint_every`` iterations) the checkpoint.  It stops at ``iterations`` or before an
+iteration that would end past the time budget, checkpoints, evaluates the final policy on fresh
+envs, and draws the learning curve.
+
+Run directory:
+
+======================  =====================================================================
+``config.json``         ``{"run": RunConfig fields, "learner": the learner config's fields,
+                        "resolved": env config, sizes}``
+``metrics.csv``         one row per iteration (``RUN_METRIC_FIELDS`` + the learner's fields)
+``checkpoint.pt``       ``{"format", "runner": counters, "learner": learner.state_dict(),
+                        "source": source.state_dict(), "torch_rng", "config"}``, written
+                        atomically (``runner.files``)
+``eval.json``           ``evaluate.evaluate_all`` of the final policy (global return)
+``tensorboard/``        TensorBoard event files: every metric per iteration, the evaluation
+``learning_curve.png``  global return against agent-steps and wall time
+======================  =====================================================================
+
+A resumed run (``resume=RUN_DIR``) takes its config from ``config.json`` except the run-control
+fields, restores the learner, torch's generator and the source (which replays its env), and
+continues bit-for-bit like an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Any
+
+import torch
+from torch.utils.tensorboard import SummaryWriter
+from tqdm.auto import tqdm
+
+from madrl_fast.algos.base import EnvSpec, LearnerConfig, learner_class
+from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all
+from madrl_fast.runner.config import RUN_CONTROL_FIELDS, RunConfig
+from madrl_fast.runner.files import json_default, load_checkpoint, save_checkpoint, write_json
+from madrl_fast.runner.metrics import (
+    RUN_METRIC_FIELDS,
+    MetricsLog,
+    bar_postfix,
+    log_scalars,
+    progress_line,
+)
+from madrl_fast.runner.plot import plot_learning_curve
+from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
+from madrl_fast.sources.local import LocalSource
+
+CHECKPOINT_FORMAT = 3  # 3: runner / learner / source sections (the runner-learner split)
+
+
+def default_learner_config(algo: str) -> LearnerConfig:
+    return learner_class(algo).config_class()
+
+
+def configs_from_json(data: dict[str, Any]) -> tuple[RunConfig, LearnerConfig]:
+    """``config.json``'s content -> (RunConfig, the learner's config)."""
+    if "run" not in data or "learner" not in data:
+        raise ValueError("config.json: not a run of this version (no 'run'/'learner' sections)")
+    names = {f.name for f in dataclasses.fields(RunConfig)}
+    run = RunConfig(**{k: v for k, v in data["run"].items() if k in names})
+    return run, learner_class(run.algo).config_class.from_dict(data["learner"])
+
+
+def read_run_configs(run_dir: str | Path) -> tuple[RunConfig, LearnerConfig]:
+    path = Path(run_dir) / "config.json"
+    if not path.exists():
+        raise FileNotFoundError(f"{run_dir}: no config.json (is this a run directory?)")
+    return configs_from_json(json.loads(path.read_text()))
+
+
+def _resolve_resume(
+    run: RunConfig, learner_config: LearnerConfig | None
+) -> tuple[RunConfig, LearnerConfig]:
+    """With ``resume``: the run's saved configs, with the caller's run-control fields."""
+    if run.resume is None:
+        return run, learner_config or default_learner_config(run.algo)
+    saved_run, saved_learner = read_run_configs(run.resume)
+    control = {name: getattr(run, name) for name in RUN_CONTROL_FIELDS}
+    resumed = dataclasses.replace(saved_run, **control, run_dir=run.resume, resume=run.resume)
+    return resumed, saved_learner
+
+
+def _default_run_dir(run: RunConfig) -> Path:
+    stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
+    return Path("runs") / f"{run.env}-seed{run.seed}-{stamp}"
+
+
+def train(run: RunConfig, learner_config: LearnerConfig | None = None) -> dict[str, Any]:
+    """Runs (or resumes) a training run; returns ``{"run_dir", "iteration", "agent_steps",
+    "stop_reason", "eval"}`` (``stop_reason``: "iterations" or "time_budget").
+
+    ``learner_config`` defaults to the learner's defaults; on resume the saved one is used.
+    """
+    session_start = time.perf_counter()
+    run, learner_config = _resolve_resume(run, learner_config)
+    if not isinstance(learner_config, learner_class(run.algo).config_class):
+        raise TypeError(
+            f"learner_config: algo {run.algo!r} takes a "
+            f"{learner_class(run.algo).config_class.__name__}, got {type(learner_config).__name__}"
+        )
+    run_dir = Path(run.run_dir) if run.run_dir else _default_run_dir(run)
+    ckpt_path = run_dir / "checkpoint.pt"
+    checkpoint = None
+    if run.resume is not None:
+        checkpoint = load_checkpoint(ckpt_path)
+        if checkpoint.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError(
+                f"{ckpt_path}: checkpoint format {checkpoint.get('format')!r}, this version "
+                f"reads {CHECKPOINT_FORMAT}"
+            )
+    elif ckpt_path.exists():
+        raise FileExistsError(f"{run_dir} already holds a run; continue it with --resume {run_dir}")
+
+    env = run.make_env(run.num_envs, run.seed)
+    threads = torch.get_num_threads()
+    if run.torch_threads:
+        torch.set_num_threads(run.torch_threads)
+    try:
+        # The learner checks the task before the run directory exists: a config that cannot
+        # run leaves nothing behind.
+        torch.manual_seed(run.seed)  # network initialisation, then action sampling
+        learner = learner_class(run.algo)(learner_config, EnvSpec.of(env), run.seed)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        return _Session(run, learner_config, learner, env, run_dir, session_start).run(checkpoint)
+    finally:
+        torch.set_num_threads(threads)  # a process-wide setting: leave it as found
+        env.close()
+
+
+class _Session:
+    """One process's share of a run: from a fresh start or a checkpoint to the stop."""
+
+    def __init__(
+        self,
+        run: RunConfig,
+        learner_config: LearnerConfig,
+        learner: Any,
+        env: Any,
+        run_dir: Path,
+        session_start: float,
+    ) -> None:
+        self.run_config, self.learner_config, self.learner = run, learner_config, learner
+        self.env, self.run_dir, self.session_start = env, run_dir, session_start
+        self.steps = learner.steps_per_iteration(env.num_envs)
+        self.source = LocalSource(env, run.seed, run.resolve_env_reset_every(env, self.steps))
+        self.source.bind(learner.actor("stochastic"))
+        self.iteration, self.agent_steps, self.wall_time = 0, 0, 0.0
+
+    def _restore(self, checkpoint: dict[str, Any]) -> None:
+        self.learner.load_state_dict(checkpoint["learner"])
+        torch.set_rng_state(checkpoint["torch_rng"])
+        counters = checkpoint["runner"]
+        self.iteration, self.agent_steps = counters["iteration"], counters["agent_steps"]
+        self.wall_time = counters["wall_time_s"]
+        self.source.load_state_dict(checkpoint["source"])
+
+    def _checkpoint(self, clock: float) -> None:
+        save_checkpoint(
+            self.run_dir / "checkpoint.pt",
+            {
+                "format": CHECKPOINT_FORMAT,
+                "runner": {
+                    "iteration": self.iteration,
+                    "agent_steps": self.agent_steps,
+                    "wall_time_s": clock,
+                },
+                "learner": self.learner.state_dict(),
+                "source": self.source.state_dict(),
+                "torch_rng": torch.get_rng_state(),
+                "config": json.dumps(self._config_json(), default=json_default),
+            },
+        )
+
+    def _config_json(self) -> dict[str, Any]:
+        return {
+            "run": dataclasses.asdict(self.run_config),
+            "learner": self.learner_config.to_dict(),
+        }
+
+    def _resolved(self) -> dict[str, Any]:
+        env, T = self.env, self.steps
+        return {
+            "env_config": dataclasses.asdict(env.config),
+            "n_agents": env.num_agents,
+            "steps_per_iteration": T,
+            "agent_steps_per_iteration": T * env.num_envs * env.num_agents,
+            "env_reset_every": self.source.reset_every,
+            "obs_shape": list(env.single_observation_space.shape),
+            "action_space": repr(env.single_action_space),
+            "policy_parameters": sum(p.numel() for p in self.learner.policy.parameters()),
+        }
+
+    def run(self, checkpoint: dict[str, Any] | None) -> dict[str, Any]:
+        run, learner = self.run_config, self.learner
+        if checkpoint is not None:
+            self._restore(checkpoint)
+        write_json(
+            self.run_dir / "config.json", {**self._config_json(), "resolved": self._resolved()}
+        )
+        fields = RUN_METRIC_FIELDS + tuple(learner.metric_fields)
+        resumed = checkpoint is not None
+        metrics = MetricsLog(
+            self.run_dir / "metrics.csv", fields, keep_until=self.iteration if resumed else None
+        )
+        # purge_step drops events a killed run logged past its checkpoint.
+        writer = SummaryWriter(
+            str(self.run_dir / "tensorboard"), purge_step=self.iteration + 1 if resumed else None
+        )
+        stop_reason = self._loop(metrics, writer, saved_at=self.iteration if resumed else -1)
+        result = self._evaluate()
+        result.update(iteration=self.iteration, agent_steps=self.agent_steps)
+        result["stop_reason"] = stop_reason
+        write_json(self.run_dir / "eval.json", result)
+        for name in ("policy", "heuristic", "random"):
+            if result.get(name) is not None:
+                mean = result[name]["mean_return"]
+                writer.add_scalar(f"eval/{name}_mean_return", mean, self.iteration)
+        writer.close()
+        plot_learning_curve(
+            self.run_dir / "metrics.csv", self.run_dir / "learning_curve.png", result
+        )
+        print(_eval_line(result, run.eval_episodes), flush=True)
+        return {
+            "run_dir": str(self.run_dir),
+            "iteration": self.iteration,
+            "agent_steps": self.agent_steps,
+            "stop_reason": stop_reason,
+            "eval": result,
+        }
+
+    def _loop(self, metrics: MetricsLog, writer: SummaryWriter, saved_at: int) -> str:
+        run, learner, source = self.run_config, self.learner, self.source
+        budget_s = math.inf if run.time_budget_minutes is None else 60 * run.time_budget_minutes
+        last_iteration_s = 0.0
+        stop_reason = "iterations"
+        bar = tqdm(
+            total=run.iterations,
+            initial=self.iteration,
+            disable=not run.progress,
+            unit="it",
+            dynamic_ncols=True,
+            desc=f"{run.algo} {run.env}",
+        )
+        try:
+            while self.iteration < run.iterations:
+                if time.perf_counter() - self.session_start + last_iteration_s > budget_s:
+                    stop_reason = "time_budget"
+                    break
+                t_start = time.perf_counter()
+                batch = source.collect(self.steps)
+                learned = learner.update(batch)
+                self.iteration += 1
+                self.agent_steps += batch.agent_steps
+                if self.iteration % run.checkpoint_every == 0 or self.iteration == run.iterations:
+                    # The checkpoint's clock excludes its own write; the metrics row includes it.
+                    self._checkpoint(self.wall_time + time.perf_counter() - t_start)
+                    saved_at = self.iteration
+                loop_s = time.perf_counter() - t_start
+                self.wall_time += loop_s
+                row = {
+                    "iteration": self.iteration,
+                    "agent_steps": self.agent_steps,
+                    "wall_time_s": round(self.wall_time, 4),
+                    "agent_steps_per_s": batch.agent_steps / loop_s,
+                    "sample_agent_steps_per_s": batch.agent_steps / batch.sample_seconds,
+                    **batch.episodes,
+                    **learned,
+                }
+                metrics.append(row)
+                log_scalars(writer, row)
+                last_iteration_s = loop_s
+                bar.update(1)
+                bar.set_postfix_str(bar_postfix(row), refresh=False)
+                if self.iteration % run.log_every == 0 or self.iteration == run.iterations:
+                    bar.write(progress_line(row, run.iterations, tuple(learner.metric_fields)))
+        finally:
+            bar.close()
+        if saved_at != self.iteration:
+            self._checkpoint(self.wall_time)
+        return stop_reason
+
+    def _evaluate(self) -> dict[str, Any]:
+        """The final policy on fresh envs: complete episodes, global return (spec 5.8)."""
+        run = self.run_config
+        mode = "deterministic" if run.eval_deterministic else "stochastic"
+        seed = seed_for(run.seed, EVAL_SEED_KEY)
+        with run.make_env(min(run.eval_episodes, MAX_EVAL_ENVS)) as env:
+            return evaluate_all(
+                env,
+                lambda: self.learner.actor(mode),
+                run.eval_episodes,
+                seed,
+                run.eval_deterministic,
+            )
+
+
+def _eval_line(result: dict[str, Any], episodes: int) -> str:
+    def one(r: dict[str, Any]) -> str:
+        se = "" if r["stderr"] is None else f" ± {r['stderr']:.3f}"
+        return f"{r['mean_return']:.3f}{se}"
+
+    heuristic = result.get("heuristic")
+    return (
+        f"eval ({episodes} episodes): trained {one(result['policy'])}"
+        + (f", heuristic {one(heuristic)}" if heuristic else "")
+        + f", random {one(result['random'])} (mean global return ± s.e.)"
+    )
+
+
+def load_run(run_dir: str | Path) -> dict[str, Any]:
+    """``{"run", "learner_config", "checkpoint", "learner", "policy"}`` of a run directory, the
+    learner's state loaded (its policy in eval mode)."""
+    run_dir = Path(run_dir)
+    run, learner_config = read_run_configs(run_dir)
+    checkpoint = load_checkpoint(run_dir / "checkpoint.pt")
+    if checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(f"{run_dir / 'checkpoint.pt'}: checkpoint format not {CHECKPOINT_FORMAT}")
+    with run.make_env(1) as env:
+        learner = learner_class(run.algo)(learner_config, EnvSpec.of(env), run.seed)
+    learner.load_state_dict(checkpoint["learner"])
+    learner.policy.eval()
+    return {
+        "run": run,
+        "learner_config": learner_config,
+        "checkpoint": checkpoint,
+        "learner": learner,
+        "policy": learner.policy,
+    }

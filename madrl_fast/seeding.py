@@ -1,0 +1,17 @@
+"""Seeds derived from a run's one seed: independent streams per purpose.
+
+``seed_for(seed, KEY, ...)`` hashes ``(seed, KEY, ...)`` through numpy's ``SeedSequence``; each
+purpose has its own key, so no two streams of a run share seeds.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+TRAIN_SEED_KEY = 1  # seed_for(seed, TRAIN_SEED_KEY, iteration): the sample source's seeded resets
+EVAL_SEED_KEY = 2  # seed_for(seed, EVAL_SEED_KEY): evaluation episodes never reuse training seeds
+
+
+def seed_for(seed: int, *keys: int) -> int:
+    """A 64-bit seed derived from ``(seed, *keys)`` (independent streams per key)."""
+    return int(np.random.SeedSequence([seed, *keys]).generate_state(1, np.uint64)[0])
