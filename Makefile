@@ -1,7 +1,7 @@
 # Short entry points; the real build is setup.py + madrl_fast/_build.py (cffi).
 PYTHON ?= python3
 # Build tools and libraries, plus Mesa's EGL for MuJoCo's offscreen renderer (Multi-Ant render).
-DEB_PACKAGES := g++ make libbox2d-dev libeigen3-dev libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
+DEB_PACKAGES := g++ make libbox2d-dev libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
 # The tests that drive the kernels (the learner tests run torch, which is not built for ASan).
 ENV_TESTS = tests/test_native_abi.py tests/test_pursuit_*.py tests/test_waterworld_*.py \
 	tests/test_multiwalker_*.py \
