@@ -6,6 +6,8 @@ DEB_PACKAGES := g++ make libbox2d-dev libegl1 libegl-mesa0 libgl1-mesa-dri libop
 ENV_TESTS = tests/test_native_abi.py tests/test_pursuit_*.py tests/test_waterworld_*.py \
 	tests/test_multiwalker_*.py \
 	tests/test_pettingzoo_*.py tests/test_heuristics.py
+# The kernel sources, listed once in csrc/SOURCES (madrl_fast/_build.py reads it too).
+KERNEL_SOURCES := $(addprefix csrc/,$(shell cat csrc/SOURCES))
 # libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
 SAN_PRELOAD = $(shell g++ -print-file-name=libasan.so) $(shell g++ -print-file-name=libstdc++.so)
 
@@ -32,8 +34,7 @@ bench: all
 sanitize: clean
 	mkdir -p build
 	g++ -std=c++17 -O1 -g -fsanitize=address,undefined -fno-sanitize-recover=undefined -pthread \
-	  -Icsrc tests/native/tsan_kernels.cpp csrc/pursuit.cpp csrc/waterworld.cpp \
-	  csrc/walker_world.cpp csrc/walker_box2d.cpp csrc/common.cpp -lbox2d -o build/asan_kernels
+	  -Icsrc tests/native/tsan_kernels.cpp $(KERNEL_SOURCES) -lbox2d -o build/asan_kernels
 	ASAN_OPTIONS=detect_leaks=1 build/asan_kernels
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
 	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
@@ -45,8 +46,7 @@ sanitize: clean
 tsan:
 	mkdir -p build
 	g++ -std=c++17 -O1 -g -fsanitize=thread -pthread -Icsrc tests/native/tsan_kernels.cpp \
-	  csrc/pursuit.cpp csrc/waterworld.cpp csrc/walker_world.cpp csrc/walker_box2d.cpp \
-	  csrc/common.cpp -lbox2d -o build/tsan_kernels
+	  $(KERNEL_SOURCES) -lbox2d -o build/tsan_kernels
 	TSAN_OPTIONS=halt_on_error=1 build/tsan_kernels
 
 clean:

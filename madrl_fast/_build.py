@@ -12,7 +12,15 @@ from cffi import FFI
 
 ROOT = Path(__file__).resolve().parent.parent
 CSRC = ROOT / "csrc"
-SOURCES = ["common.cpp", "pursuit.cpp", "waterworld.cpp", "walker_world.cpp", "walker_box2d.cpp"]
+
+
+def read_sources(listing: Path) -> list[str]:
+    """The kernel sources, one file name per line of ``csrc/SOURCES`` (the Makefile's sanitizer
+    builds read the same list)."""
+    return [line.strip() for line in listing.read_text().splitlines() if line.strip()]
+
+
+SOURCES = read_sources(CSRC / "SOURCES")
 
 
 def read_cdef(header: Path) -> str:
@@ -41,7 +49,7 @@ ffibuilder.set_source(
     # Relative to the project root, where setup.py and the Makefile run.
     sources=[os.path.relpath(CSRC / name, Path.cwd()) for name in SOURCES],
     include_dirs=[str(CSRC)],
-    depends=[str(p) for p in sorted(CSRC.glob("*.*pp")) + [CSRC / "madrl.h"]],
+    depends=[str(p) for p in sorted(CSRC.glob("*.*pp")) + [CSRC / "madrl.h", CSRC / "SOURCES"]],
     extra_compile_args=compile_flags,
     extra_link_args=["-pthread"] + link_flags,
     libraries=["stdc++", "box2d"],  # box2d: Debian's libbox2d-dev (Box2D 2.4)
