@@ -26,9 +26,10 @@ from typing import Any
 class PettingZooCounterpart:
     """The PettingZoo env that a task reproduces (for comparisons and the benchmark).
 
-    ``module`` is imported and its ``parallel_env(**kwargs(env.config))`` built.  When the
-    installed PettingZoo lacks it (``release`` is set), it only runs in a subprocess whose
-    ``PYTHONPATH`` starts with a directory holding that release (see ``madrl_fast.bench``).
+    ``module`` is imported and its ``parallel_env(render_mode=None, **kwargs(env.config))``
+    built.  When the installed PettingZoo lacks it (``release`` is set), it only runs in a
+    subprocess whose ``PYTHONPATH`` starts with a directory holding that release (see
+    ``madrl_fast.bench.counterpart``).
     """
 
     module: str
@@ -58,14 +59,18 @@ class BenchSpec:
 
     default_config: dict[str, Any]
     """The configuration of the sweep (and the default of the ratios)."""
+    preset: str | None = None
+    """The preset the benchmark runs by default (None: the task's first preset)."""
     large_config: dict[str, Any] | None = None
     """The paper's large variant (``--large``)."""
     large_target: float | None = None
     """The aim for the large config's µs per agent-step over the default config's."""
     kernel_profile: str | None = None
-    """``"module:function"`` timing the kernel's own internal timers, if it has any."""
+    """``"module:function"`` timing the kernel's own internal timers, if it has any:
+    ``(env_id, preset, config, num_envs, seconds, seed) -> dict``."""
     physics_comparison: str | None = None
-    """``"module:function"`` comparing the env with its bare physics engine, if it has one."""
+    """``"module:function"`` comparing the env with its bare physics engine, if it has one:
+    ``(options: madrl_fast.bench.cli.BenchOptions) -> dict``."""
 
 
 @dataclass(frozen=True)
@@ -215,6 +220,7 @@ register(
         ),
         bench=BenchSpec(
             default_config=dict(n_walkers=3),
+            preset="pettingzoo",
             large_config=dict(n_walkers=10),
             kernel_profile="madrl_fast.bench.profiles:multiwalker_kernel_profile",
         ),

@@ -7,13 +7,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import pytest
 
-from madrl_fast import bench
+from madrl_fast import bench, registry
+from madrl_fast.bench import cli, counterpart
+from madrl_fast.bench.measure import draw_actions
 from madrl_fast.envs.pursuit import PETTINGZOO_OPTIONS
 
 # PettingZoo warns about its own module layout on import; not ours to act on.
@@ -128,14 +132,105 @@ def test_vs_pettingzoo_reports_ratios() -> None:
 
 
 def test_missing_pettingzoo_is_skipped(monkeypatch: pytest.MonkeyPatch, capsys) -> None:
-    def unavailable(cfg):
-        raise ImportError("pettingzoo.sisl.pursuit_v5 is not importable (test)")
-
-    task = dataclasses.replace(bench.TASKS["pursuit"], pettingzoo=unavailable)
-    monkeypatch.setitem(bench.TASKS, "pursuit", task)
+    # The registry's counterpart names a module that does not exist.
+    spec = registry.task("pursuit")
+    missing = dataclasses.replace(spec.pettingzoo, module="madrl_fast_no_such_pkg.pursuit_v5")
+    monkeypatch.setitem(registry.TASKS, "pursuit", dataclasses.replace(spec, pettingzoo=missing))
     r = bench.run(["pursuit", *TINY, "--num-envs", "1", "--vs-pettingzoo"])
-    assert "not importable" in r["pettingzoo"]["skipped"]
+    message = r["pettingzoo"]["skipped"]
+    assert "madrl_fast_no_such_pkg.pursuit_v5 is not importable" in message
+    assert "ModuleNotFoundError" in message
     assert "PettingZoo comparison skipped" in capsys.readouterr().out
+
+
+def test_counterpart_builder_is_generic() -> None:
+    with pytest.raises(ImportError, match="no_such_module_xyz is not importable"):
+        counterpart.parallel_env("no_such_module_xyz", {})
+    # Every registered counterpart names an importable kwargs function of our config.
+    for env_id, spec in registry.TASKS.items():
+        if spec.pettingzoo is not None:
+            cfg = registry.load(spec.config)()
+            kwargs = registry.load(spec.pettingzoo.kwargs)(cfg)
+            assert isinstance(kwargs, dict) and kwargs, env_id
+    ww = registry.load(registry.task("waterworld").pettingzoo.kwargs)
+    cfg = registry.load(registry.task("waterworld").config)(n_poison=7)
+    assert ww(cfg)["n_poisons"] == 7 and "n_poison" not in ww(cfg)
+
+
+def test_task_without_counterpart_or_large_config(monkeypatch: pytest.MonkeyPatch) -> None:
+    spec = registry.task("pursuit")
+    bare = dataclasses.replace(spec.bench, large_config=None)
+    monkeypatch.setitem(
+        registry.TASKS, "pursuit", dataclasses.replace(spec, pettingzoo=None, bench=bare)
+    )
+    r = bench.run(["pursuit", *TINY, "--num-envs", "1", "--vs-pettingzoo", "--large"])
+    assert r["pettingzoo"] == {"skipped": "this task has no PettingZoo counterpart"}
+    assert r["large"] == {"skipped": "no large configuration"}
+
+
+def test_help_documents_each_option_once_in_groups(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        bench.run(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    flags = [f for f in cli.build_parser()._option_string_actions if f.startswith("--")]
+    for flag in flags:
+        if flag == "--help":
+            continue
+        assert out.count(f"  {flag} ") + out.count(f"  {flag}\n") == 1, flag
+    for field in dataclasses.fields(cli.BenchOptions):
+        if field.name != "pz_path":  # one flag per task with an external counterpart instead
+            assert " ".join(field.metadata["help"].split()[:3]) in " ".join(out.split())
+    # Each flag sits in its field's group, the groups in the order of the fields.
+    sections = {block.split(":\n")[0]: block for block in out.split("\n\n")}
+    titles = [cli.RUN, cli.SWEEP, cli.PETTINGZOO, cli.LARGE, cli.MEMORY, cli.OUTPUT]
+    assert [t for t in sections if t in titles] == titles
+    for field in dataclasses.fields(cli.BenchOptions):
+        flag = "--pz-waterworld-path" if field.name == "pz_path" else cli._flag_name(field.name)
+        flag = "TASK" if field.name == "task" else flag
+        assert f"  {flag}" in sections[field.metadata["group"]], flag
+    assert "(default: 1 64 1024; --quick: 1 16)" in sections[cli.SWEEP]
+
+
+def test_options_defaults_quick_and_presets() -> None:
+    o = cli.BenchOptions(task="pursuit")
+    assert (o.preset, o.num_envs, o.num_threads, o.seconds, o.warmup) == (
+        "paper",
+        [1, 64, 1024],
+        [1, 2],
+        1.0,
+        20,
+    )
+    q = cli.BenchOptions(task="multiwalker", quick=True, seconds=0.5)
+    assert q.preset == "pettingzoo"  # the registry's bench preset, not the task's first
+    assert (q.num_envs, q.seconds, q.memory_steps, q.large_num_envs) == ([1, 16], 0.5, 100, 4)
+    assert cli.BenchOptions(task="pursuit").num_envs is not o.num_envs  # no shared default
+    with pytest.raises(ValueError, match="--warmup must be >= 0"):
+        cli.BenchOptions(task="pursuit", warmup=-1)
+    with pytest.raises(ValueError, match="unknown env_id"):
+        cli.BenchOptions(task="nope")
+    assert cli.parse_args(["waterworld", "--pz-waterworld-path", "X"]).pz_path == {
+        "waterworld": "X"
+    }
+
+
+def test_registry_hooks_resolve() -> None:
+    from madrl_fast.bench.profiles import multiwalker_kernel_profile
+
+    hooks = {t: s.bench for t, s in registry.TASKS.items()}
+    assert registry.load(hooks["multiwalker"].kernel_profile) is multiwalker_kernel_profile
+    assert callable(registry.load(hooks["multiant"].physics_comparison))
+
+
+def test_import_pulls_in_neither_torch_nor_mujoco() -> None:
+    code = (
+        "import sys, madrl_fast.bench, madrl_fast.bench.profiles\n"
+        "print(sorted(m for m in ('torch', 'mujoco') if m in sys.modules))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, check=True
+    ).stdout
+    assert out.strip() == "[]"
 
 
 def test_unknown_task_is_an_argparse_error(capsys) -> None:
@@ -158,10 +253,10 @@ def test_bad_options_are_argparse_errors(argv: list[str]) -> None:
 
 def test_draw_actions_covers_the_space() -> None:
     rng = np.random.default_rng(0)
-    a = bench.draw_actions(gym.spaces.Discrete(5), (100, 3), rng)
+    a = draw_actions(gym.spaces.Discrete(5), (100, 3), rng)
     assert a.shape == (100, 3) and a.dtype == np.int32 and a.min() == 0 and a.max() == 4
     box = gym.spaces.Box(-2.0, 2.0, (2,), np.float32)
-    b = bench.draw_actions(box, (10,), rng)
+    b = draw_actions(box, (10,), rng)
     assert b.shape == (10, 2) and b.dtype == np.float32 and np.abs(b).max() <= 2.0
 
 

@@ -8,7 +8,8 @@ from __future__ import annotations
 import numpy as np
 
 import madrl_fast
-from madrl_fast import bench, bench_multiant
+from madrl_fast import bench
+from madrl_fast.bench import multiant as bench_multiant
 
 
 def test_quick_multiant_bench_reports_the_physics_comparison() -> None:

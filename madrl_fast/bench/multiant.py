@@ -1,4 +1,8 @@
-"""Multi-Ant's extra benchmark measurements, run by ``python -m madrl_fast.bench multiant``.
+"""Multi-Ant's physics comparison, run by ``python -m madrl_fast.bench multiant``
+(:func:`compare_with_mujoco`, named as ``BenchSpec.physics_comparison`` in the registry).
+
+Importing this module imports MuJoCo; the benchmark imports it only for this comparison.
+Nothing here prints (``madrl_fast.bench.report`` formats the result).
 
 For each ``num_envs >= 64`` of the sweep (64 if none) and each thread count, three timings of
 the same model, the same random actions and the same ``frame_skip`` substeps plus forward pass
@@ -25,6 +29,7 @@ from typing import Any
 import numpy as np
 
 import madrl_fast
+from madrl_fast import registry
 from madrl_fast.envs.mujoco_gl import Batch, mujoco
 from madrl_fast.envs.multiant import FORWARD_STAGE, OBS_DIM, observation_tables
 
@@ -199,6 +204,8 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     count) and at the best thread count."""
     one = [r["vs_loop"] for r in rows if r["num_threads"] == 1]
     out = {
+        "overhead_target": OVERHEAD_TARGET,
+        "vs_loop_target": LOOP_RATIO_TARGET,
         "worst_overhead": max(r["overhead"] for r in rows),
         "worst_overhead_in_call": max(r["overhead_in_call"] for r in rows),
         "vs_loop_1_thread": min(one) if one else None,
@@ -211,37 +218,17 @@ def summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def table(rows: list[dict[str, Any]]) -> list[str]:
-    head = (
-        f"{'num_envs':>9} {'threads':>7} {'env ms':>9} {'bare ms':>9} {'loop ms':>9} "
-        f"{'overhead':>9} {'in-call':>8} {'env/loop':>9}"
+def compare_with_mujoco(options: Any) -> dict[str, Any]:
+    """Multi-Ant's default bench config against bare ``mujoco.batch.Batch`` stepping and a
+    per-env ``MjData`` loop, for the benchmark's ``num_envs`` >= 64 (64 if none) and each of
+    its ``num_threads`` (``options``: a :class:`madrl_fast.bench.cli.BenchOptions`)."""
+    sizes = [n for n in options.num_envs if n >= 64] or [64]
+    rows = measure(
+        registry.task("multiant").bench.default_config,
+        sizes,
+        options.num_threads,
+        options.seconds,
+        min(options.warmup, 5),
+        options.seed,
     )
-    lines = [head]
-    for r in rows:
-        lines.append(
-            f"{r['num_envs']:>9} {r['num_threads']:>7} {r['env_ms_per_step']:>9.3f} "
-            f"{r['bare_ms_per_step']:>9.3f} {r['loop_ms_per_step']:>9.3f} "
-            f"{100 * r['overhead']:>8.1f}% {100 * r['overhead_in_call']:>7.1f}% "
-            f"{r['vs_loop']:>8.2f}x"
-        )
-    s = summary(rows)
-
-    def met(ok: bool) -> str:
-        return "met" if ok else "NOT met"
-
-    lines.append(
-        f"env overhead over bare physics (worst): {100 * s['worst_overhead']:.1f}% "
-        f"(target < {100 * OVERHEAD_TARGET:.0f}%: {met(s['overhead_target_met'])}); "
-        f"timed inside env.step: {100 * s['worst_overhead_in_call']:.1f}% "
-        f"({met(s['overhead_in_call_target_met'])})"
-    )
-    if s["vs_loop_1_thread"] is not None:
-        lines.append(
-            f"env / per-env loop at 1 thread (worst): {s['vs_loop_1_thread']:.2f}x "
-            f"(target >= {LOOP_RATIO_TARGET:g}x: {met(s['vs_loop_target_met_1_thread'])})"
-        )
-    lines.append(
-        f"env on threads / per-env loop (best): {s['vs_loop_best']:.2f}x "
-        f"(target >= {LOOP_RATIO_TARGET:g}x: {met(s['vs_loop_target_met_best'])})"
-    )
-    return lines
+    return {"num_envs": sizes, "rows": rows, **summary(rows)}

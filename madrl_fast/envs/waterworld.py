@@ -291,3 +291,30 @@ class WaterworldEnv(NativeVecEnv):
         _native.check(lib.madrl_waterworld_set_state(self._handle, int(index), c, self._obs_ptr))
         del keep
         return self._obs[index]
+
+
+# Options of pettingzoo 1.25.0's waterworld_v4 that mean what ours of the same name do.
+WATERWORLD_V4_OPTIONS = (
+    "n_pursuers",
+    "n_evaders",
+    "n_coop",
+    "n_sensors",
+    "max_cycles",
+    "sensor_range",
+    "radius",
+    "obstacle_radius",
+    "food_reward",
+    "poison_reward",
+    "encounter_reward",
+    "local_ratio",
+    "speed_features",
+)
+
+
+def waterworld_v4_kwargs(cfg: WaterworldConfig) -> dict[str, Any]:
+    """``waterworld_v4.parallel_env`` options (pettingzoo 1.25.0) that mean what ours do: the
+    counts (v4 says ``n_poisons``), episode length, geometry and rewards.  Speeds, thrust penalty
+    and obstacle placement stay v4's own: its physics engine gives them other units."""
+    kwargs = {name: getattr(cfg, name) for name in WATERWORLD_V4_OPTIONS}
+    kwargs["n_poisons"] = cfg.n_poison
+    return kwargs
