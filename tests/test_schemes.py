@@ -17,8 +17,9 @@ from madrl_fast.schemes import (
     joint_observation,
     rollout_steps,
 )
-from madrl_fast.train import TrainConfig
+from madrl_fast.algos.trpo import TRPOConfig
 from tests.probe_env import PROBE_SPEC, TEAM_SPEC
+from tests.train_helpers import configs
 
 OBS = gym.spaces.Box(-1.0, 1.0, (5,))
 DISCRETE, BOX = gym.spaces.Discrete(4), gym.spaces.Box(-1.0, 1.0, (2,))
@@ -108,7 +109,7 @@ def test_bad_scheme_arguments():
     with pytest.raises(ValueError, match="agents"):
         build_scheme_policy("concurrent", "mlp", OBS, DISCRETE, 3)(torch.randn(4, 2, 5))
     with pytest.raises(ValueError, match="centralized"):
-        TrainConfig(scheme="centralized", policy="gru")
+        TRPOConfig(scheme="centralized", policy="gru")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -136,7 +137,7 @@ def _probe_run(tmp_path, capsys, scheme: str, policy: str, options: dict, **kw: 
         run_dir=str(tmp_path / "run"),
     )
     settings.update(kw)
-    result = train.train(TrainConfig(**settings))
+    result = train.train(*configs(**settings))
     capsys.readouterr()
     return result
 

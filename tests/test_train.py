@@ -12,10 +12,17 @@ import numpy as np
 import pytest
 import torch
 
-from madrl_fast import evaluate, train
+from madrl_fast import train
+from madrl_fast.actors import TorchActor
+from madrl_fast.algos.trpo import TRPOConfig
 from madrl_fast.evaluate import evaluate_policy
 from madrl_fast.nets import flat_params
-from madrl_fast.train import TrainConfig, parse_args, read_metrics
+from madrl_fast.runner import RunConfig, files
+from madrl_fast.runner.evaluate_cli import main as evaluate_main
+from madrl_fast.runner.metrics import read_metrics
+from madrl_fast.sources.local import LocalSource
+from madrl_fast.train import parse_args
+from tests.train_helpers import configs
 
 # 8x8 map, 3 pursuers, 8 evaders caught by 2 pursuers on their cell, 50-step episodes.
 LEARNING_ENV = dict(
@@ -28,7 +35,7 @@ TINY_WATERWORLD = dict(n_pursuers=2, n_evaders=2, n_poison=2, n_coop=1, n_sensor
 TIMING_COLUMNS = {"wall_time_s", "agent_steps_per_s", "sample_agent_steps_per_s"}
 
 
-def tiny_config(run_dir: Path, **overrides: Any) -> TrainConfig:
+def tiny_config(run_dir: Path, **overrides: Any) -> tuple[RunConfig, TRPOConfig]:
     settings: dict[str, Any] = dict(
         env_options=dict(TINY_ENV),
         num_envs=3,
@@ -42,11 +49,17 @@ def tiny_config(run_dir: Path, **overrides: Any) -> TrainConfig:
         run_dir=str(run_dir),
     )
     settings.update(overrides)
-    return TrainConfig(**settings)
+    return configs(**settings)
 
 
-def run_quiet(config: TrainConfig, capsys: pytest.CaptureFixture) -> dict[str, Any]:
-    result = train.train(config)
+def resume(run_dir: Path, **control: Any) -> tuple[RunConfig, None]:
+    return RunConfig(resume=str(run_dir), **control), None
+
+
+def run_quiet(
+    config: tuple[RunConfig, TRPOConfig | None], capsys: pytest.CaptureFixture
+) -> dict[str, Any]:
+    result = train.train(*config)
     capsys.readouterr()
     return result
 
@@ -58,7 +71,7 @@ def run_quiet(config: TrainConfig, capsys: pytest.CaptureFixture) -> dict[str, A
 @pytest.mark.parametrize("seed", [0, 1])
 def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
     # T = 2400 / (16 * 3) = 50 = max_cycles: every iteration completes about 16 episodes.
-    config = TrainConfig(
+    run, learner = configs(
         env_options=dict(LEARNING_ENV),
         num_envs=16,
         batch_size=2400,
@@ -68,7 +81,7 @@ def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
         log_every=1000,
         run_dir=str(tmp_path / "run"),
     )
-    result = run_quiet(config, capsys)
+    result = run_quiet((run, learner), capsys)
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
     assert [r["iteration"] for r in rows] == list(range(1, 13))
     assert [r["agent_steps"] for r in rows] == [2400 * i for i in range(1, 13)]
@@ -77,7 +90,7 @@ def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
     first = rows[0]["global_return"]
     last = np.mean([r["global_return"] for r in rows[-3:]])
     assert last > first + 0.5, [round(r["global_return"], 2) for r in rows]
-    assert all(r["kl"] <= config.max_kl * 1.0001 for r in rows)
+    assert all(r["kl"] <= learner.max_kl * 1.0001 for r in rows)
     # The trained policy also beats the random one in the final evaluation.
     assert result["eval"]["mean_return"] > result["eval"]["random"]["mean_return"]
 
@@ -93,7 +106,7 @@ def _final_state(run_dir: Path) -> tuple[torch.Tensor, dict, list[dict]]:
     rows = [
         {k: None if v != v else v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows
     ]
-    return flat_params(run["policy"]), run["checkpoint"]["baseline"], rows
+    return flat_params(run["policy"]), run["checkpoint"]["learner"]["baseline"], rows
 
 
 @pytest.mark.parametrize(
@@ -120,9 +133,7 @@ def test_resume_continues_bit_for_bit(
     common |= dict(scheme=scheme, policy=policy)
     run_quiet(tiny_config(tmp_path / "full", **common), capsys)
     run_quiet(tiny_config(tmp_path / "split", iterations=killed_after, **common), capsys)
-    resumed = run_quiet(
-        TrainConfig(resume=str(tmp_path / "split"), iterations=3, eval_episodes=3), capsys
-    )
+    resumed = run_quiet(resume(tmp_path / "split", iterations=3, eval_episodes=3), capsys)
     assert resumed["iteration"] == 3
 
     params_full, baseline_full, rows_full = _final_state(tmp_path / "full")
@@ -156,8 +167,10 @@ def test_resume_differs_without_the_replay(tmp_path, capsys, monkeypatch):
     common = dict(env_reset_every=3, seed=3)
     run_quiet(tiny_config(tmp_path / "full", **common), capsys)
     run_quiet(tiny_config(tmp_path / "split", iterations=1, **common), capsys)
-    monkeypatch.setattr(train, "_replay", lambda env, seed, actions: env.reset(seed=seed + 1)[0])
-    run_quiet(TrainConfig(resume=str(tmp_path / "split"), iterations=3), capsys)
+    monkeypatch.setattr(
+        LocalSource, "_replay", lambda self, seed, actions: self.env.reset(seed=seed + 1)[0]
+    )
+    run_quiet(resume(tmp_path / "split", iterations=3), capsys)
     assert not torch.equal(_final_state(tmp_path / "full")[0], _final_state(tmp_path / "split")[0])
 
 
@@ -167,15 +180,15 @@ def test_gru_resume_differs_without_the_carried_state(tmp_path, capsys, monkeypa
     run_quiet(tiny_config(tmp_path / "full", **common), capsys)
     run_quiet(tiny_config(tmp_path / "split", iterations=1, **common), capsys)
     # The resumed actor starts from a fresh carry (zero state, every episode "starting").
-    monkeypatch.setattr(train.TorchPolicy, "load_carry_state", lambda self, carry: None)
-    run_quiet(TrainConfig(resume=str(tmp_path / "split"), iterations=3), capsys)
+    monkeypatch.setattr(TorchActor, "load_carry_state", lambda self, carry: None)
+    run_quiet(resume(tmp_path / "split", iterations=3), capsys)
     assert not torch.equal(_final_state(tmp_path / "full")[0], _final_state(tmp_path / "split")[0])
 
 
 def test_fresh_run_refuses_an_existing_run_dir(tmp_path, capsys):
     run_quiet(tiny_config(tmp_path / "run", iterations=1), capsys)
     with pytest.raises(FileExistsError, match="resume"):
-        train.train(tiny_config(tmp_path / "run", iterations=1))
+        train.train(*tiny_config(tmp_path / "run", iterations=1))
 
 
 # ------------------------------------------------------------------------------------------------
@@ -185,10 +198,11 @@ def test_fresh_run_refuses_an_existing_run_dir(tmp_path, capsys):
 def test_checkpoint_is_complete_and_leaves_no_temp_files(tmp_path, capsys):
     run_quiet(tiny_config(tmp_path / "run", iterations=2), capsys)
     checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
-    assert checkpoint["iteration"] == 2
-    assert checkpoint["agent_steps"] == 2 * 24
-    for key in ("policy", "baseline", "torch_rng", "action_log", "time_offset"):
-        assert key in checkpoint
+    assert checkpoint["runner"]["iteration"] == 2
+    assert checkpoint["runner"]["agent_steps"] == 2 * 24
+    assert {"policy", "baseline"} <= set(checkpoint["learner"])
+    assert {"action_log", "time_offset", "actor_carry"} <= set(checkpoint["source"])
+    assert "torch_rng" in checkpoint
     names = sorted(p.name for p in (tmp_path / "run").iterdir())
     assert names == [
         "checkpoint.pt",
@@ -202,16 +216,16 @@ def test_checkpoint_is_complete_and_leaves_no_temp_files(tmp_path, capsys):
 
 def test_failed_checkpoint_write_keeps_the_previous_file(tmp_path, monkeypatch):
     path = tmp_path / "checkpoint.pt"
-    train.save_checkpoint(path, {"iteration": 1, "w": torch.arange(1000)})
+    files.save_checkpoint(path, {"iteration": 1, "w": torch.arange(1000)})
     before = path.read_bytes()
 
     def broken_save(obj: Any, f: Any) -> None:
         f.write(b"partial")
         raise OSError("disk full")
 
-    monkeypatch.setattr(train.torch, "save", broken_save)
+    monkeypatch.setattr(files.torch, "save", broken_save)
     with pytest.raises(OSError, match="disk full"):
-        train.save_checkpoint(path, {"iteration": 2})
+        files.save_checkpoint(path, {"iteration": 2})
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["checkpoint.pt"]
 
@@ -234,7 +248,7 @@ def test_time_budget_stops_early_and_still_evaluates(tmp_path, capsys):
     assert saved["stop_reason"] == "time_budget"
     assert saved["iteration"] == result["iteration"] and saved["episodes"] == 3
     checkpoint = torch.load(run_dir / "checkpoint.pt", weights_only=True)
-    assert checkpoint["iteration"] == result["iteration"]
+    assert checkpoint["runner"]["iteration"] == result["iteration"]
     assert len(read_metrics(run_dir / "metrics.csv")) == result["iteration"]
     assert (run_dir / "learning_curve.png").stat().st_size > 0  # also on a budget stop
 
@@ -244,7 +258,7 @@ def test_time_budget_stops_early_and_still_evaluates(tmp_path, capsys):
 
 
 def test_cli_flags_map_onto_the_config(tmp_path):
-    config = parse_args(
+    run, config = parse_args(
         [
             "--env", "waterworld", "--num-envs", "4", "--seed", "7", "--baseline", "mlp",
             "--env-option", "n_pursuers=3", "--env-option", "sensor_range=0.3",
@@ -253,21 +267,24 @@ def test_cli_flags_map_onto_the_config(tmp_path):
             "--reward", "global", "--time-budget-minutes", "0.5", "--max-kl", "0.02",
         ]
     )  # fmt: skip
-    assert config.env == "waterworld" and config.num_envs == 4 and config.seed == 7
-    assert config.env_options == {
+    assert run.env == "waterworld" and run.num_envs == 4 and run.seed == 7
+    assert run.env_options == {
         "n_pursuers": 5,  # repeated key: the last wins
         "sensor_range": 0.3,
         "random_obstacle": False,
         "map_kind": "complex",  # not a Python literal: kept as a string
     }
     assert config.hidden == (32, 16) and config.bootstrap_truncation is True
-    assert config.reward == "global" and config.baseline == "mlp"
-    assert config.time_budget_minutes == 0.5 and config.max_kl == 0.02
-    assert parse_args([]) == TrainConfig()
+    assert run.reward == "global" and config.baseline == "mlp"
+    assert run.time_budget_minutes == 0.5 and config.max_kl == 0.02
+    assert parse_args([]) == (RunConfig(), TRPOConfig())
     help_text = " ".join(train.build_parser().format_help().split())
     assert "--env-option KEY=VALUE" in help_text and "--no-bootstrap-truncation" in help_text
     assert "Agent-steps per iteration (paper 24000)" in help_text  # the field's docstring
-    assert parse_args(["--resume", str(tmp_path), "--iterations", "9"]).iterations == 9
+    assert "run options:" in help_text and "trpo options (with --algo trpo):" in help_text
+    resumed, learner = parse_args(["--resume", str(tmp_path), "--iterations", "9"])
+    assert resumed.iterations == 9 and learner is None
+    assert parse_args(["--resume", str(tmp_path), "--torch-threads", "2"])[0].torch_threads == 2
 
 
 @pytest.mark.parametrize(
@@ -304,21 +321,33 @@ def test_run_writes_tensorboard_events_and_learning_curve(tmp_path, capsys):
 
 def test_progress_bar_reports_iteration_rate_and_returns(tmp_path, capsys):
     run_quiet(tiny_config(tmp_path / "run", iterations=2, progress=False), capsys)
-    train.train(TrainConfig(resume=str(tmp_path / "run"), iterations=4, progress=True))
+    train.train(*resume(tmp_path / "run", iterations=4, progress=True))
     err = capsys.readouterr().err
     assert "4/4" in err and "agent-steps/s" in err and "global" in err
 
 
 def test_cli_accepts_scheme_policy_and_time_budget_alias():
-    config = parse_args(["--scheme", "concurrent", "--policy", "gru", "--time-budget", "2"])
+    run, config = parse_args(["--scheme", "concurrent", "--policy", "gru", "--time-budget", "2"])
     assert config.scheme == "concurrent" and config.policy == "gru"
-    assert config.time_budget_minutes == 2.0
+    assert run.time_budget_minutes == 2.0 and run.algo == "trpo"
 
 
 def test_cnn_policy_trains_on_image_observations(tmp_path, capsys):
     options = dict(TINY_ENV, obs_range=5, obs_layout="image_xy")
     result = run_quiet(tiny_config(tmp_path / "run", policy="cnn", env_options=options), capsys)
     assert result["iteration"] == 3 and math.isfinite(result["eval"]["mean_return"])
+
+
+def test_cnn_on_vector_observations_fails_before_the_run_directory_exists(tmp_path):
+    with pytest.raises(ValueError, match="cnn.*image observations"):
+        train.train(*tiny_config(tmp_path / "run", policy="cnn"))
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_learner_flag_of_another_algo_or_a_wrong_config_type_is_refused(tmp_path):
+    with pytest.raises(TypeError, match="learner_config"):
+        train.train(RunConfig(run_dir=str(tmp_path / "run")), object())  # type: ignore[arg-type]
+    assert not (tmp_path / "run").exists()
 
 
 # ------------------------------------------------------------------------------------------------
@@ -367,7 +396,7 @@ def test_evaluate_cli_writes_json(tmp_path, capsys):
     run_dir = tmp_path / "run"
     run_quiet(tiny_config(run_dir, iterations=1), capsys)
     out = tmp_path / "out.json"
-    evaluate.main([str(run_dir), "--episodes", "5", "--json", str(out)])
+    evaluate_main([str(run_dir), "--episodes", "5", "--json", str(out)])
     printed = capsys.readouterr().out
     assert "trained" in printed and "heuristic" in printed and "random" in printed
     result = json.loads(out.read_text())
