@@ -13,7 +13,7 @@ def test_demo_prints_both_policies_with_standard_errors(capsys):
     demo.main(["pursuit", "--num-envs", "2", "--episodes", "3"])
     out = capsys.readouterr().out
     for name in ("heuristic", "random"):
-        line = next(l for l in out.splitlines() if l.strip().startswith(name))
+        line = next(row for row in out.splitlines() if row.strip().startswith(name))
         assert re.search(r"global return +-?\d+\.\d+ ± \d+\.\d+ .*agent-steps/s", line), line
 
 

@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from madrl_fast import registry, train
+from madrl_fast.algos.trpo import TRPOConfig
 from madrl_fast.nets import make_policy
 from madrl_fast.schemes import (
     ConcurrentPolicy,
@@ -17,7 +18,6 @@ from madrl_fast.schemes import (
     joint_observation,
     rollout_steps,
 )
-from madrl_fast.algos.trpo import TRPOConfig
 from tests.probe_env import PROBE_SPEC, TEAM_SPEC
 from tests.train_helpers import configs
 

@@ -206,7 +206,8 @@ def test_finite_difference_fvp_float32_mlp() -> None:
     # The autograd product first: the finite-difference probes write into the parameters, which
     # invalidates an autograd graph built before them.
     exact = make_fisher_vector_product(net, dist_fn, obs, TRPOStepConfig())(v)
-    approx = make_fisher_vector_product(net, dist_fn, obs, TRPOStepConfig(fvp="finite_difference"))(v)
+    finite = TRPOStepConfig(fvp="finite_difference")
+    approx = make_fisher_vector_product(net, dist_fn, obs, finite)(v)
     assert ((approx - exact).norm() / exact.norm()).item() < 1e-2
 
 

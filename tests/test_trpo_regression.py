@@ -51,7 +51,9 @@ def test_short_run_matches_the_pre_split_trainer(case, tmp_path, capsys):
         env_reset_every=2,
         run_dir=str(tmp_path / "run"),
     )
-    learner = TRPOConfig(scheme=scheme, policy=policy, baseline=baseline, batch_size=24, hidden=(16,))
+    learner = TRPOConfig(
+        scheme=scheme, policy=policy, baseline=baseline, batch_size=24, hidden=(16,)
+    )
     result = train.train(run, learner)
     capsys.readouterr()
     expected = REFERENCE[case]

@@ -176,7 +176,9 @@ class TRPOLearner:
         return self._policy
 
     def steps_per_iteration(self, num_envs: int) -> int:
-        return rollout_steps(self.config.scheme, self.config.batch_size, num_envs, self.spec.n_agents)
+        return rollout_steps(
+            self.config.scheme, self.config.batch_size, num_envs, self.spec.n_agents
+        )
 
     def actor(self, mode: str = "stochastic", **options: Any) -> TorchActor:
         return TorchActor(self._policy, self.spec.action_space, mode, **options)
@@ -290,25 +292,10 @@ class TRPOLearner:
             def dist_fn(net: nn.Module, b: Any) -> Any:
                 return Independent(per_agent(net, b), 1)
 
-            step = trpo_step(
-                policy,
-                dist_fn,
-                batch,
-                actions,
-                adv.reshape(lead),
-                old_log_probs.sum(dim=-1),
-                self.step_config,
-            )
+            step_adv, step_old = adv.reshape(lead), old_log_probs.sum(dim=-1)
         else:  # shared: agents are batch rows
-            step = trpo_step(
-                policy,
-                per_agent,
-                batch,
-                actions,
-                adv.reshape(*lead, A),
-                old_log_probs,
-                self.step_config,
-            )
+            dist_fn, step_adv, step_old = per_agent, adv.reshape(*lead, A), old_log_probs
+        step = trpo_step(policy, dist_fn, batch, actions, step_adv, step_old, self.step_config)
         return {
             "kl": step["kl"],
             "surrogate_improvement": step["improvement"],

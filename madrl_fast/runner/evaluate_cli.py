@@ -1,4 +1,4 @@
-"""``python -m madrl_fast.evaluate RUN_DIR``: a run's checkpoint against the heuristic and random."""
+"""``python -m madrl_fast.evaluate RUN_DIR``: a run's checkpoint against heuristic and random."""
 
 from __future__ import annotations
 
