@@ -1,18 +1,24 @@
-// common.hpp -- helpers shared by every kernel: per-env RNG, error status plumbing, and a small
-// deterministic worker pool.  Nothing here is exported; the ABI lives in madrl.h.
+// common.hpp -- helpers shared by every kernel: per-env RNG, error status plumbing, a small
+// deterministic worker pool, and Batch, the batch machinery every kernel's ABI wraps (create,
+// reset, the step loop over envs, same-step autoreset, reward mixing and episode statistics).
+// Nothing here is exported; the ABI lives in madrl.h.
 #ifndef MADRL_COMMON_HPP_
 #define MADRL_COMMON_HPP_
 
+#include <algorithm>
 #include <atomic>
 #include <condition_variable>
 #include <cstdint>
+#include <cstring>
 #include <exception>
 #include <functional>
+#include <memory>
 #include <mutex>
 #include <new>
 #include <stdexcept>
 #include <string>
 #include <thread>
+#include <type_traits>
 #include <vector>
 
 #include "madrl.h"
@@ -45,11 +51,22 @@ inline void Require(bool ok, const std::string& message) {
   if (!ok) throw Error(MADRL_ERR_ARG, message);
 }
 
+// Checks one pointer argument; the message names it.
+inline void RequireNotNull(const void* p, const char* name) {
+  if (p == nullptr) throw Error(MADRL_ERR_ARG, std::string(name) + " must not be NULL");
+}
+
+// Checks the handle of an ABI call before anything reads through it.
+template <typename Handle>
+void RequireHandle(const Handle* env) {
+  Require(env != nullptr, "env handle is NULL");
+}
+
 // Checks a handle and an env index of the calls that address one env of a batch.
 template <typename Handle>
 void RequireEnvIndex(const Handle* env, int32_t env_index) {
-  Require(env != nullptr, "env handle is NULL");
-  Require(0 <= env_index && env_index < env->cfg.num_envs, "env_index out of range");
+  RequireHandle(env);
+  Require(0 <= env_index && env_index < env->num_envs(), "env_index out of range");
 }
 
 // Per-thread message of the last failing call, so concurrent handles never race on it.
@@ -240,6 +257,270 @@ class WorkerPool {
   bool stopping_ = false;
   std::exception_ptr error_;
 };
+
+// ------------------------------------------------------------------------------ batches ---
+
+// Checks one field of a step's output struct; the message names it.
+inline void RequireOutput(const void* p, const char* field) {
+  if (p == nullptr)
+    throw Error(MADRL_ERR_ARG, std::string("output buffer out->") + field + " is NULL");
+}
+
+// What a world's Step reports; each task's outcome type derives from it and adds the task's
+// per-step counters (captures, catches, falls), which the world's WriteStep writes out.
+struct StepOutcome {
+  bool terminated = false;
+  bool truncated = false;
+};
+
+// Base of every world type: the defaults of the optional parts of the World interface (see
+// Batch).  A world redefines what it needs; Batch is instantiated with the concrete type, so the
+// redefinition is found without virtual calls.
+class BatchWorld {
+ public:
+  // Per-handle data shared read-only by a batch's worlds (a base map, ray tables), built from
+  // the config and create's extra arguments.  Worlds without any are built from the config only.
+  struct NoShared {
+    template <typename Config, typename... Extra>
+    explicit NoShared(const Config&, Extra...) {}
+  };
+  using Shared = NoShared;
+
+  // Bracket one env's share of a step, its autoreset included (profiling timers).
+  void BeginEnvStep() {}
+  void EndEnvStep() {}
+};
+
+// Statistics of one env's running episode that every task reports (DESIGN section 3): per agent
+// the return of the mixed and of the local rewards, the team return and the length.
+struct EpisodeStats {
+  explicit EpisodeStats(int n_agents) : mixed(n_agents, 0.0), local(n_agents, 0.0) {}
+  void Clear() {
+    std::fill(mixed.begin(), mixed.end(), 0.0);
+    std::fill(local.begin(), local.end(), 0.0);
+    global = 0.0;
+    length = 0;
+  }
+  std::vector<double> mixed, local;
+  double global = 0.0;
+  int32_t length = 0;
+};
+
+// The batch of one handle: its config, one World per env, the episode statistics and the worker
+// pool, with create, reset and the step loop written once for every task.  A task's handle
+// (MadrlPursuit, ...) derives from Batch<ItsWorld>, and its ABI functions are thin wrappers.
+//
+// World is one env of the task, with this interface:
+//   types     Config, StepOut (the madrl.h structs), Inputs (the step's input pointers),
+//             Shared (optional, see BatchWorld)
+//   static    ValidateConfig(const Config&, extra...)   task checks of create's arguments
+//             NumAgents(const Config&), ObsDim(const Config&)
+//             CheckInputs(const Config&, const Inputs&)  pointers and values, whole batch
+//             CheckStepOut(const StepOut&)              the task's own output fields
+//   built     World(const Config&, const Shared&), or World(const Config&) without Shared
+//   members   Seed(seed, env_index)
+//             Reset(rows)                  starts an episode, writes its first observation
+//             Step(inputs, env, rows)      one step of env `env` (which slices the inputs);
+//                                          writes the observation, returns a StepOutcome
+//             local_rewards(), global_reward()   the last step's rewards (double)
+//             WriteStep(env, outcome, out)       the task's per-step counters
+//             WriteEpisode(env, out)             the task's episode counters
+//             BeginEnvStep(), EndEnvStep()       optional (BatchWorld)
+//             SetState(state, rows)              only for Batch::SetState (get_state reads
+//                                                world(e) directly)
+// Reset and Step write the observation themselves because a task may observe in the middle of
+// its step (Waterworld senses before respawning what was caught).  The common StepOut fields
+// (obs, final_obs, rewards, terminated, truncated, episode_return, episode_local_return,
+// episode_global_return, episode_length) are written here.
+template <typename World>
+class Batch {
+ public:
+  using WorldType = World;
+  using Config = typename World::Config;
+  using Inputs = typename World::Inputs;
+  using StepOut = typename World::StepOut;
+  using Shared = typename World::Shared;
+
+  // `config` has passed ValidateBatchConfig and World::ValidateConfig.  Every env is seeded from
+  // (config.seed, index) and starts its first episode (create() has no obs buffer: the first
+  // observation is dropped).
+  template <typename... Extra>
+  explicit Batch(const Config& config, Extra... extra)
+      : cfg_(config),
+        n_agents_(World::NumAgents(cfg_)),
+        obs_dim_(World::ObsDim(cfg_)),
+        shared_(cfg_, extra...),
+        pool_(std::min(cfg_.num_threads, cfg_.num_envs)) {
+    worlds_.reserve(cfg_.num_envs);
+    stats_.reserve(cfg_.num_envs);
+    for (int e = 0; e < cfg_.num_envs; ++e) {
+      worlds_.push_back(MakeWorld());
+      stats_.emplace_back(n_agents_);
+    }
+    std::vector<float> scratch(RowFloats(1));
+    for (int e = 0; e < cfg_.num_envs; ++e) {
+      worlds_[e]->Seed(cfg_.seed, static_cast<uint64_t>(e));
+      worlds_[e]->Reset(scratch.data());
+    }
+  }
+  Batch(const Batch&) = delete;
+  Batch& operator=(const Batch&) = delete;
+
+  const Config& cfg() const { return cfg_; }
+  int num_envs() const { return cfg_.num_envs; }
+  int n_agents() const { return n_agents_; }
+  int obs_dim() const { return obs_dim_; }
+  World& world(int env) { return *worlds_[env]; }
+  const World& world(int env) const { return *worlds_[env]; }
+
+  // Env `env`'s rows of a [num_envs * n_agents, obs_dim] buffer.
+  float* Rows(float* obs, int env) const { return obs + RowFloats(env); }
+
+  // Starts a new episode in every env and writes obs; reseed re-seeds env e from (seed, e).
+  void Reset(bool reseed, uint64_t seed, float* obs) {
+    RequireNotNull(obs, "obs");
+    pool_.Run(num_envs(), [&](int begin, int end) {
+      for (int e = begin; e < end; ++e) {
+        if (reseed) worlds_[e]->Seed(seed, static_cast<uint64_t>(e));
+        StartEpisode(e, Rows(obs, e));
+      }
+    });
+  }
+
+  // One step of every env with same-step autoreset; everything is checked before any env moves.
+  void Step(const Inputs& inputs, const StepOut* out) {
+    RequireNotNull(out, "out");
+    CheckStepOut(*out);
+    World::CheckInputs(cfg_, inputs);
+    pool_.Run(num_envs(), [&](int begin, int end) {
+      for (int e = begin; e < end; ++e) StepEnv(e, inputs, *out);
+    });
+  }
+
+  // Replaces env `env`'s state (World::SetState validates it before changing anything), zeroes
+  // its episode statistics and writes its rows of obs.
+  template <typename State>
+  void SetState(int env, const State& state, float* obs) {
+    RequireNotNull(obs, "obs");
+    worlds_[env]->SetState(state, Rows(obs, env));
+    stats_[env].Clear();
+  }
+
+ private:
+  std::unique_ptr<World> MakeWorld() const {
+    // Worlds are never moved: some hand their address to a physics engine.
+    if constexpr (std::is_same_v<Shared, BatchWorld::NoShared>)
+      return std::make_unique<World>(cfg_);
+    else
+      return std::make_unique<World>(cfg_, shared_);
+  }
+
+  size_t RowFloats(int envs) const { return static_cast<size_t>(envs) * n_agents_ * obs_dim_; }
+
+  static void CheckStepOut(const StepOut& out) {
+    RequireOutput(out.obs, "obs");
+    RequireOutput(out.final_obs, "final_obs");
+    RequireOutput(out.rewards, "rewards");
+    RequireOutput(out.terminated, "terminated");
+    RequireOutput(out.truncated, "truncated");
+    RequireOutput(out.episode_return, "episode_return");
+    RequireOutput(out.episode_local_return, "episode_local_return");
+    RequireOutput(out.episode_global_return, "episode_global_return");
+    RequireOutput(out.episode_length, "episode_length");
+    World::CheckStepOut(out);
+  }
+
+  void StartEpisode(int env, float* rows) {
+    worlds_[env]->Reset(rows);
+    stats_[env].Clear();
+  }
+
+  // One env's share of a step: physics and observation, rewards, flags and counters, and at the
+  // episode's end its final observation, statistics and the next episode's first observation.
+  void StepEnv(int env, const Inputs& inputs, const StepOut& out) {
+    World& world = *worlds_[env];
+    world.BeginEnvStep();
+    float* rows = Rows(out.obs, env);
+    const auto outcome = world.Step(inputs, env, rows);
+    MixRewards(world, &stats_[env], out.rewards + static_cast<size_t>(env) * n_agents_);
+    out.terminated[env] = outcome.terminated;
+    out.truncated[env] = outcome.truncated;
+    world.WriteStep(env, outcome, out);
+    if (outcome.terminated || outcome.truncated) {
+      std::memcpy(Rows(out.final_obs, env), rows, sizeof(float) * RowFloats(1));
+      WriteEpisode(env, out);
+      StartEpisode(env, rows);
+    }
+    world.EndEnvStep();
+  }
+
+  // rewards[i] = local_ratio * local[i] + (1 - local_ratio) * global, in double until the store;
+  // the episode returns add the same values.
+  void MixRewards(const World& world, EpisodeStats* stats, float* rewards) const {
+    const double ratio = cfg_.local_ratio;
+    const double* local = world.local_rewards();
+    const double global = world.global_reward();
+    for (int i = 0; i < n_agents_; ++i) {
+      const double mixed = ratio * local[i] + (1.0 - ratio) * global;
+      rewards[i] = static_cast<float>(mixed);
+      stats->mixed[i] += mixed;
+      stats->local[i] += local[i];
+    }
+    stats->global += global;
+    ++stats->length;
+  }
+
+  void WriteEpisode(int env, const StepOut& out) const {
+    const EpisodeStats& s = stats_[env];
+    const size_t row = static_cast<size_t>(env) * n_agents_;
+    for (int i = 0; i < n_agents_; ++i) {
+      out.episode_return[row + i] = static_cast<float>(s.mixed[i]);
+      out.episode_local_return[row + i] = static_cast<float>(s.local[i]);
+    }
+    out.episode_global_return[env] = static_cast<float>(s.global);
+    out.episode_length[env] = s.length;
+    worlds_[env]->WriteEpisode(env, out);
+  }
+
+  const Config cfg_;
+  const int n_agents_, obs_dim_;
+  const Shared shared_;  // before the worlds, which keep references into it
+  std::vector<std::unique_ptr<World>> worlds_;
+  std::vector<EpisodeStats> stats_;
+  WorkerPool pool_;
+};
+
+// The config checks every task shares (before the task's World::ValidateConfig).
+template <typename Config>
+void ValidateBatchConfig(const Config& c) {
+  Require(c.num_envs >= 1, "num_envs must be >= 1");
+  Require(c.num_threads >= 1 && c.num_threads <= 256, "num_threads must be in [1, 256]");
+}
+
+// The whole of every madrl_<task>_create: checks the pointers and the config, then builds the
+// handle (a Batch subclass; `extra` are the task's further create arguments).
+template <typename Handle, typename... Extra>
+int32_t CreateBatch(const char* where, const typename Handle::Config* config, Handle** out,
+                    Extra... extra) noexcept {
+  return Guard(where, [&] {
+    RequireNotNull(out, "out");
+    *out = nullptr;
+    RequireNotNull(config, "config");
+    ValidateBatchConfig(*config);
+    Handle::WorldType::ValidateConfig(*config, extra...);
+    *out = std::make_unique<Handle>(*config, extra...).release();
+  });
+}
+
+// The whole of every madrl_<task>_reset.
+template <typename Handle>
+int32_t ResetBatch(const char* where, Handle* env, int32_t reseed, uint64_t seed,
+                   float* obs) noexcept {
+  return Guard(where, [&] {
+    RequireHandle(env);
+    env->Reset(reseed != 0, seed, obs);
+  });
+}
 
 }  // namespace madrl
 

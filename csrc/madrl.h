@@ -10,6 +10,9 @@
  * - Every entry point returns an int32_t status (MADRL_OK or an error code) and, on error, sets a
  *   thread-local message readable with madrl_last_error() until the next failing call on the same
  *   thread.  No C++ exception, abort, exit or print crosses this boundary.
+ * - Every pointer an entry point reads or writes is checked: NULL gives MADRL_ERR_ARG with a
+ *   message naming it (an output field as out->name).  Sizes cannot be checked; they are the
+ *   caller's part of the contract.
  * - Ownership: the caller (numpy) owns every buffer.  A kernel borrows a pointer for the duration
  *   of one call and keeps none.  A handle owns only its internal simulation state.
  * - Threading: one handle must not be used from two threads at once; different handles may be

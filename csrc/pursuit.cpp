@@ -1,9 +1,10 @@
 // pursuit.cpp -- batched Pursuit kernel (spec section 1).
 //
-// PursuitWorld is one env: map, occupancy grids, agents, RNG and episode accumulators.  The
-// madrl_pursuit_* entry points at the bottom only validate, map rows to worlds and fan out over
-// the worker pool.  Costs are linear in agents: captures and tag rewards read occupancy grids,
-// observations copy rows of padded grids, and no step allocates memory.
+// PursuitWorld is one env: map, occupancy grids, agents, RNG and the capture count of its
+// episode.  The batch machinery (create, reset, the step loop over the worker pool, autoreset,
+// reward mixing, episode statistics) is Batch<PursuitWorld> of common.hpp; the madrl_pursuit_*
+// entry points at the bottom only wrap it.  Costs are linear in agents: captures and tag rewards
+// read occupancy grids, observations copy rows of padded grids, and no step allocates memory.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -83,24 +84,43 @@ int CountFree(const std::vector<uint8_t>& obstacle) {
 int ObsChannels(const MadrlPursuitConfig& c) {
   return c.obs_layout == MADRL_PURSUIT_OBS_VECTOR ? 3 : 3 + (c.include_id ? 1 : 0);
 }
-int ObsDim(const MadrlPursuitConfig& c) {
-  const int cells = c.obs_range * c.obs_range;
-  if (c.obs_layout == MADRL_PURSUIT_OBS_VECTOR) return 3 * cells + (c.include_id ? 1 : 0);
-  return ObsChannels(c) * cells;
-}
-
 // Per-step results of one world, handed back to the batch loop.
-struct StepResult {
-  bool terminated = false;
-  bool truncated = false;
+struct StepResult : StepOutcome {
   int captures = 0;
 };
 
-class PursuitWorld {
+// The map every env of a handle starts from (except random maps, redrawn per env at reset).
+struct PursuitMap {
+  PursuitMap(const MadrlPursuitConfig& c, const int8_t* user_map);
+  std::vector<uint8_t> cells;  // [x_size * y_size], index x * y_size + y, 1 = obstacle
+};
+
+class PursuitWorld : public BatchWorld {
  public:
-  PursuitWorld(const MadrlPursuitConfig& cfg, const std::vector<uint8_t>& base_map)
+  using Config = MadrlPursuitConfig;
+  using StepOut = MadrlPursuitStepOut;
+  using Shared = PursuitMap;
+  struct Inputs {
+    const int32_t* actions;         // [N]
+    const int32_t* evader_actions;  // [num_envs * n_evaders], or NULL without external_evaders
+  };
+
+  static void ValidateConfig(const MadrlPursuitConfig& c, const int8_t* user_map);
+  static int NumAgents(const MadrlPursuitConfig& c) { return c.n_pursuers; }
+  static int ObsDim(const MadrlPursuitConfig& c) {
+    const int cells = c.obs_range * c.obs_range;
+    if (c.obs_layout == MADRL_PURSUIT_OBS_VECTOR) return 3 * cells + (c.include_id ? 1 : 0);
+    return ObsChannels(c) * cells;
+  }
+  static void CheckInputs(const MadrlPursuitConfig& c, const Inputs& in);
+  static void CheckStepOut(const MadrlPursuitStepOut& out) {
+    RequireOutput(out.captures, "captures");
+    RequireOutput(out.episode_captures, "episode_captures");
+  }
+
+  PursuitWorld(const MadrlPursuitConfig& cfg, const PursuitMap& base_map)
       : cfg_(cfg),
-        base_map_(base_map),
+        base_map_(base_map.cells),
         xs_(cfg.x_size),
         ys_(cfg.y_size),
         n_p_(cfg.n_pursuers),
@@ -120,9 +140,7 @@ class PursuitWorld {
         evader_xy_(2 * n_e_, 0),
         alive_(n_e_, 0),
         local_(n_p_, 0.0),
-        capturer_(n_p_, 0),
-        ep_return_(n_p_, 0.0),
-        ep_local_(n_p_, 0.0) {
+        capturer_(n_p_, 0) {
     marked_.reserve(obstacle_.size());
     candidates_.reserve(obstacle_.size());
     const size_t pad_cells = static_cast<size_t>(pad_xs_) * pad_ys_;
@@ -136,7 +154,8 @@ class PursuitWorld {
 
   void Seed(uint64_t seed, uint64_t index) { rng_.Seed(seed, index); }
 
-  void Reset() {
+  // Starts an episode; writes its first observation into `rows`.
+  void Reset(float* rows) {
     BuildMap();
     ClearCounts();
     DrawSpawnWindow();
@@ -148,67 +167,28 @@ class PursuitWorld {
     n_alive_ = n_e_;
     step_ = 0;
     ClearEpisode();
+    Observe(rows);
   }
 
-  void Step(const int32_t* actions, const int32_t* evader_actions, StepResult* result) {
-    int captures;
-    if (cfg_.step_order == MADRL_PURSUIT_ORDER_REF) {
-      for (int i = 0; i < n_p_; ++i) local_[i] = Reward(cfg_.tag_reward) * TagCount(i);
-      for (int i = 0; i < n_p_; ++i) MovePursuer(i, actions[i]);
-      MoveEvaders(evader_actions);
-      captures = Capture();
-    } else {
-      // Sequential cycle: pursuer i sits at its old cell during sub-steps 0..i-1 and at its new
-      // cell during i..n-1; evaders do not move within the cycle, so the per-sub-step tag
-      // rewards (each divided by n) sum to this closed form.
-      for (int i = 0; i < n_p_; ++i) {
-        const double before = TagCount(i);
-        MovePursuer(i, actions[i]);
-        const double after = TagCount(i);
-        local_[i] = Reward(cfg_.tag_reward) * (before * i + after * (n_p_ - i)) / n_p_;
-      }
-      captures = Capture();
-      MoveEvaders(evader_actions);
-    }
-    double mean = 0.0;
-    for (int i = 0; i < n_p_; ++i) {
-      local_[i] += Reward(cfg_.catch_reward) * capturer_[i] + Reward(cfg_.urgency_reward);
-      mean += local_[i];
-    }
-    mean /= n_p_;
-    ++step_;
-    ++ep_length_;
-    ep_captures_ += captures;
-    ep_global_ += mean;
-    for (int i = 0; i < n_p_; ++i) {
-      ep_local_[i] += local_[i];
-      ep_return_[i] += Mixed(i, mean);
-    }
-    mean_ = mean;
-    result->captures = captures;
-    result->truncated = step_ >= cfg_.max_cycles;
-    // MNT sets the flags as "truncate if out of cycles, else terminate if no evader is left".
-    result->terminated =
-        n_alive_ == 0 && !(cfg_.truncation_overrides_termination && result->truncated);
+  // One step of env `env`; writes its observation into `rows`.
+  StepResult Step(const Inputs& in, int env, float* rows) {
+    StepResult result;
+    Advance(in.actions + static_cast<size_t>(env) * n_p_,
+            in.evader_actions ? in.evader_actions + static_cast<size_t>(env) * n_e_ : nullptr,
+            &result);
+    Observe(rows);
+    return result;
   }
 
-  // Rewards of the last step, mixed by local_ratio.
-  void WriteRewards(float* rewards) const {
-    for (int i = 0; i < n_p_; ++i) rewards[i] = static_cast<float>(Mixed(i, mean_));
+  const double* local_rewards() const { return local_.data(); }
+  double global_reward() const { return mean_; }  // the team mean of the local rewards
+
+  void WriteStep(int env, const StepResult& result, const MadrlPursuitStepOut& out) const {
+    out.captures[env] = result.captures;
   }
 
   void WriteEpisode(int env, const MadrlPursuitStepOut& out) const {
-    for (int i = 0; i < n_p_; ++i) {
-      out.episode_return[env * n_p_ + i] = static_cast<float>(ep_return_[i]);
-      out.episode_local_return[env * n_p_ + i] = static_cast<float>(ep_local_[i]);
-    }
-    out.episode_global_return[env] = static_cast<float>(ep_global_);
-    out.episode_length[env] = ep_length_;
     out.episode_captures[env] = ep_captures_;
-  }
-
-  void Observe(float* rows) const {
-    for (int i = 0; i < n_p_; ++i) ObserveOne(i, rows + static_cast<size_t>(i) * obs_dim_);
   }
 
   void GetState(MadrlPursuitState* s) const {
@@ -219,8 +199,9 @@ class PursuitWorld {
     s->step = step_;
   }
 
-  // Validates completely before changing anything, so a rejected state leaves the env intact.
-  void SetState(const MadrlPursuitState& s) {
+  // Validates completely before changing anything, so a rejected state leaves the env intact;
+  // writes the observation into `rows`.
+  void SetState(const MadrlPursuitState& s, float* rows) {
     Require(s.step >= 0, "state.step must be >= 0");
     for (size_t c = 0; c < obstacle_.size(); ++c)
       Require(s.obstacles[c] == 0 || s.obstacles[c] == 1, "state.obstacles must hold 0 or 1");
@@ -249,9 +230,51 @@ class PursuitWorld {
     }
     step_ = s.step;
     ClearEpisode();
+    Observe(rows);
   }
 
  private:
+  // The physics of one step: moves, captures, local rewards and their team mean, flags.
+  void Advance(const int32_t* actions, const int32_t* evader_actions, StepResult* result) {
+    int captures;
+    if (cfg_.step_order == MADRL_PURSUIT_ORDER_REF) {
+      for (int i = 0; i < n_p_; ++i) local_[i] = Reward(cfg_.tag_reward) * TagCount(i);
+      for (int i = 0; i < n_p_; ++i) MovePursuer(i, actions[i]);
+      MoveEvaders(evader_actions);
+      captures = Capture();
+    } else {
+      // Sequential cycle: pursuer i sits at its old cell during sub-steps 0..i-1 and at its new
+      // cell during i..n-1; evaders do not move within the cycle, so the per-sub-step tag
+      // rewards (each divided by n) sum to this closed form.
+      for (int i = 0; i < n_p_; ++i) {
+        const double before = TagCount(i);
+        MovePursuer(i, actions[i]);
+        const double after = TagCount(i);
+        local_[i] = Reward(cfg_.tag_reward) * (before * i + after * (n_p_ - i)) / n_p_;
+      }
+      captures = Capture();
+      MoveEvaders(evader_actions);
+    }
+    double mean = 0.0;
+    for (int i = 0; i < n_p_; ++i) {
+      local_[i] += Reward(cfg_.catch_reward) * capturer_[i] + Reward(cfg_.urgency_reward);
+      mean += local_[i];
+    }
+    mean /= n_p_;
+    ++step_;
+    ep_captures_ += captures;
+    mean_ = mean;
+    result->captures = captures;
+    result->truncated = step_ >= cfg_.max_cycles;
+    // MNT sets the flags as "truncate if out of cycles, else terminate if no evader is left".
+    result->terminated =
+        n_alive_ == 0 && !(cfg_.truncation_overrides_termination && result->truncated);
+  }
+
+  void Observe(float* rows) const {
+    for (int i = 0; i < n_p_; ++i) ObserveOne(i, rows + static_cast<size_t>(i) * obs_dim_);
+  }
+
   int Cell(int x, int y) const { return x * ys_ + y; }
   int PadCell(int x, int y) const { return (x + border_) * pad_ys_ + y + border_; }
   int PursuerCell(int i) const { return Cell(pursuer_xy_[2 * i], pursuer_xy_[2 * i + 1]); }
@@ -261,18 +284,8 @@ class PursuitWorld {
   }
   // Reward arithmetic is done in double from the float32 config values.
   static double Reward(float value) { return static_cast<double>(value); }
-  double Mixed(int i, double mean) const {
-    const double ratio = cfg_.local_ratio;
-    return ratio * local_[i] + (1.0 - ratio) * mean;
-  }
 
-  void ClearEpisode() {
-    std::fill(ep_return_.begin(), ep_return_.end(), 0.0);
-    std::fill(ep_local_.begin(), ep_local_.end(), 0.0);
-    ep_global_ = 0.0;
-    ep_length_ = 0;
-    ep_captures_ = 0;
-  }
+  void ClearEpisode() { ep_captures_ = 0; }
 
   std::vector<int32_t>& Counts(int channel) { return channel == kPursuers ? pcount_ : ecount_; }
 
@@ -578,14 +591,11 @@ class PursuitWorld {
   std::vector<double> local_;     // local rewards of the last step
   std::vector<uint8_t> capturer_;
   double mean_ = 0.0;
-  std::vector<double> ep_return_, ep_local_;
-  double ep_global_ = 0.0;
-  int ep_length_ = 0, ep_captures_ = 0;
+  int ep_captures_ = 0;  // evaders caught in the episode
 };
 
-void ValidateConfig(const MadrlPursuitConfig& c, const int8_t* user_map) {
-  Require(c.num_envs >= 1, "num_envs must be >= 1");
-  Require(c.num_threads >= 1 && c.num_threads <= 256, "num_threads must be in [1, 256]");
+// Checked after the num_envs / num_threads checks every task shares (ValidateBatchConfig).
+void PursuitWorld::ValidateConfig(const MadrlPursuitConfig& c, const int8_t* user_map) {
   Require(c.x_size >= 1 && c.y_size >= 1, "x_size and y_size must be >= 1");
   Require(static_cast<int64_t>(c.x_size) * c.y_size <= (1 << 24), "map has too many cells");
   Require(c.n_pursuers >= 1 && c.n_evaders >= 1, "n_pursuers and n_evaders must be >= 1");
@@ -615,6 +625,19 @@ void ValidateConfig(const MadrlPursuitConfig& c, const int8_t* user_map) {
           "user_map must be given exactly when map_kind is USER");
 }
 
+void PursuitWorld::CheckInputs(const MadrlPursuitConfig& c, const Inputs& in) {
+  RequireNotNull(in.actions, "actions");
+  Require((in.evader_actions != nullptr) == (c.external_evaders != 0),
+          "evader_actions must be given exactly when external_evaders is set");
+  const int64_t n_rows = static_cast<int64_t>(c.num_envs) * c.n_pursuers;
+  for (int64_t r = 0; r < n_rows; ++r)
+    Require(0 <= in.actions[r] && in.actions[r] < kNumActions, "actions must be in [0, 4]");
+  if (in.evader_actions)
+    for (int64_t r = 0; r < static_cast<int64_t>(c.num_envs) * c.n_evaders; ++r)
+      Require(0 <= in.evader_actions[r] && in.evader_actions[r] < kNumActions,
+              "evader_actions must be in [0, 4]");
+}
+
 std::vector<uint8_t> BaseMap(const MadrlPursuitConfig& c, const int8_t* user_map) {
   std::vector<uint8_t> map(static_cast<size_t>(c.x_size) * c.y_size, 0);
   if (c.map_kind == MADRL_PURSUIT_MAP_RECTANGLE) FillRectangleMap(c.x_size, c.y_size, map.data());
@@ -631,114 +654,57 @@ std::vector<uint8_t> BaseMap(const MadrlPursuitConfig& c, const int8_t* user_map
   return map;
 }
 
-}  // namespace
-}  // namespace madrl
+PursuitMap::PursuitMap(const MadrlPursuitConfig& c, const int8_t* user_map)
+    : cells(BaseMap(c, user_map)) {}
 
-// The handle: config, worlds and pool.  Worlds hold references into cfg and base_map, so the
-// handle is never copied or moved after construction.
-struct MadrlPursuit {
-  MadrlPursuit(const MadrlPursuitConfig& c, const int8_t* user_map)
-      : cfg(c), base_map(madrl::BaseMap(c, user_map)), pool(std::min(c.num_threads, c.num_envs)) {
-    worlds.reserve(c.num_envs);
-    for (int e = 0; e < c.num_envs; ++e) worlds.emplace_back(cfg, base_map);
-  }
-  const MadrlPursuitConfig cfg;
-  const std::vector<uint8_t> base_map;
-  std::vector<madrl::PursuitWorld> worlds;
-  madrl::WorkerPool pool;
-};
-
-namespace {
-
-size_t RowFloats(const MadrlPursuit* env, int e) {
-  return static_cast<size_t>(e) * env->cfg.n_pursuers * madrl::ObsDim(env->cfg);
+// Every array of a state (the sizes are the caller's responsibility, as documented).
+void RequireStateArrays(const MadrlPursuitState* state) {
+  RequireNotNull(state, "state");
+  RequireNotNull(state->obstacles, "state->obstacles");
+  RequireNotNull(state->pursuer_xy, "state->pursuer_xy");
+  RequireNotNull(state->evader_xy, "state->evader_xy");
+  RequireNotNull(state->evader_alive, "state->evader_alive");
 }
 
 }  // namespace
+}  // namespace madrl
+
+// The handle: config, worlds, statistics and pool (common.hpp).  Never copied or moved: worlds
+// hold references into it.
+struct MadrlPursuit : madrl::Batch<madrl::PursuitWorld> {
+  using Batch::Batch;
+};
 
 MADRL_EXPORT int32_t madrl_pursuit_create(const MadrlPursuitConfig* config,
                                           const int8_t* user_map, MadrlPursuit** out) {
-  return madrl::Guard("madrl_pursuit_create", [&] {
-    madrl::Require(config != nullptr && out != nullptr, "config and out must not be NULL");
-    *out = nullptr;
-    madrl::ValidateConfig(*config, user_map);
-    auto env = std::make_unique<MadrlPursuit>(*config, user_map);
-    for (int e = 0; e < config->num_envs; ++e) {
-      env->worlds[e].Seed(config->seed, static_cast<uint64_t>(e));
-      env->worlds[e].Reset();
-    }
-    *out = env.release();
-  });
+  return madrl::CreateBatch("madrl_pursuit_create", config, out, user_map);
 }
 
 MADRL_EXPORT int32_t madrl_pursuit_dims(const MadrlPursuit* env, MadrlPursuitDims* out) {
   return madrl::Guard("madrl_pursuit_dims", [&] {
-    madrl::Require(env != nullptr && out != nullptr, "env and out must not be NULL");
-    out->num_envs = env->cfg.num_envs;
-    out->n_agents = env->cfg.n_pursuers;
-    out->n_evaders = env->cfg.n_evaders;
-    out->obs_dim = madrl::ObsDim(env->cfg);
-    out->obs_channels = madrl::ObsChannels(env->cfg);
-    out->x_size = env->cfg.x_size;
-    out->y_size = env->cfg.y_size;
+    madrl::RequireHandle(env);
+    madrl::RequireNotNull(out, "out");
+    out->num_envs = env->num_envs();
+    out->n_agents = env->n_agents();
+    out->n_evaders = env->cfg().n_evaders;
+    out->obs_dim = env->obs_dim();
+    out->obs_channels = madrl::ObsChannels(env->cfg());
+    out->x_size = env->cfg().x_size;
+    out->y_size = env->cfg().y_size;
   });
 }
 
 MADRL_EXPORT int32_t madrl_pursuit_reset(MadrlPursuit* env, int32_t reseed, uint64_t seed,
                                          float* obs) {
-  return madrl::Guard("madrl_pursuit_reset", [&] {
-    madrl::Require(env != nullptr && obs != nullptr, "env and obs must not be NULL");
-    env->pool.Run(env->cfg.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) {
-        if (reseed) env->worlds[e].Seed(seed, static_cast<uint64_t>(e));
-        env->worlds[e].Reset();
-        env->worlds[e].Observe(obs + RowFloats(env, e));
-      }
-    });
-  });
+  return madrl::ResetBatch("madrl_pursuit_reset", env, reseed, seed, obs);
 }
 
 MADRL_EXPORT int32_t madrl_pursuit_step(MadrlPursuit* env, const int32_t* actions,
                                         const int32_t* evader_actions,
                                         const MadrlPursuitStepOut* out) {
   return madrl::Guard("madrl_pursuit_step", [&] {
-    madrl::Require(env != nullptr && actions != nullptr && out != nullptr,
-                   "env, actions and out must not be NULL");
-    const MadrlPursuitConfig& c = env->cfg;
-    madrl::Require((evader_actions != nullptr) == (c.external_evaders != 0),
-                   "evader_actions must be given exactly when external_evaders is set");
-    const int64_t n_rows = static_cast<int64_t>(c.num_envs) * c.n_pursuers;
-    for (int64_t r = 0; r < n_rows; ++r)
-      madrl::Require(0 <= actions[r] && actions[r] < madrl::kNumActions,
-                     "actions must be in [0, 4]");
-    if (evader_actions)
-      for (int64_t r = 0; r < static_cast<int64_t>(c.num_envs) * c.n_evaders; ++r)
-        madrl::Require(0 <= evader_actions[r] && evader_actions[r] < madrl::kNumActions,
-                       "evader_actions must be in [0, 4]");
-    const size_t obs_dim = madrl::ObsDim(c);
-    env->pool.Run(c.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) {
-        madrl::PursuitWorld& world = env->worlds[e];
-        madrl::StepResult result;
-        world.Step(actions + static_cast<size_t>(e) * c.n_pursuers,
-                   evader_actions ? evader_actions + static_cast<size_t>(e) * c.n_evaders
-                                  : nullptr,
-                   &result);
-        world.WriteRewards(out->rewards + static_cast<size_t>(e) * c.n_pursuers);
-        out->terminated[e] = result.terminated;
-        out->truncated[e] = result.truncated;
-        out->captures[e] = result.captures;
-        float* rows = out->obs + RowFloats(env, e);
-        world.Observe(rows);
-        if (result.terminated || result.truncated) {
-          std::memcpy(out->final_obs + RowFloats(env, e), rows,
-                      sizeof(float) * obs_dim * c.n_pursuers);
-          world.WriteEpisode(e, *out);
-          world.Reset();
-          world.Observe(rows);
-        }
-      }
-    });
+    madrl::RequireHandle(env);
+    env->Step({actions, evader_actions}, out);
   });
 }
 
@@ -746,10 +712,8 @@ MADRL_EXPORT int32_t madrl_pursuit_get_state(const MadrlPursuit* env, int32_t en
                                              MadrlPursuitState* state) {
   return madrl::Guard("madrl_pursuit_get_state", [&] {
     madrl::RequireEnvIndex(env, env_index);
-    madrl::Require(state != nullptr && state->obstacles && state->pursuer_xy &&
-                       state->evader_xy && state->evader_alive,
-                   "state and its arrays must not be NULL");
-    env->worlds[env_index].GetState(state);
+    madrl::RequireStateArrays(state);
+    env->world(env_index).GetState(state);
   });
 }
 
@@ -757,11 +721,8 @@ MADRL_EXPORT int32_t madrl_pursuit_set_state(MadrlPursuit* env, int32_t env_inde
                                              const MadrlPursuitState* state, float* obs) {
   return madrl::Guard("madrl_pursuit_set_state", [&] {
     madrl::RequireEnvIndex(env, env_index);
-    madrl::Require(state != nullptr && state->obstacles && state->pursuer_xy &&
-                       state->evader_xy && state->evader_alive && obs != nullptr,
-                   "state, its arrays and obs must not be NULL");
-    env->worlds[env_index].SetState(*state);
-    env->worlds[env_index].Observe(obs + RowFloats(env, env_index));
+    madrl::RequireStateArrays(state);
+    env->SetState(env_index, *state, obs);
   });
 }
 

@@ -1,20 +1,17 @@
-// walker_box2d.cpp -- batched Multi-Walker kernel: the ABI entry points and the batch loop that
-// maps rows to WalkerWorld instances (one Box2D world per env, walker_world.cpp).
+// walker_box2d.cpp -- batched Multi-Walker kernel: the task's checks of create and step
+// arguments and the ABI entry points, thin wrappers over Batch<WalkerWorld> (common.hpp; one
+// Box2D world per env, walker_world.cpp).
 #include <chrono>
 #include <cmath>
-#include <cstring>
-#include <memory>
 #include <vector>
 
 #include "common.hpp"
 #include "walker_world.hpp"
 
 namespace madrl {
-namespace {
 
-void ValidateConfig(const MadrlMultiwalkerConfig& c) {
-  Require(c.num_envs >= 1, "num_envs must be >= 1");
-  Require(c.num_threads >= 1 && c.num_threads <= 256, "num_threads must be in [1, 256]");
+// Checked after the num_envs / num_threads checks every task shares (ValidateBatchConfig).
+void WalkerWorld::ValidateConfig(const MadrlMultiwalkerConfig& c) {
   Require(c.n_walkers >= 2 && c.n_walkers <= 64, "n_walkers must be in [2, 64]");
   Require(!c.one_hot || c.include_id, "one_hot needs include_id");
   Require(!c.one_hot || c.n_walkers <= kWalkerOneHot, "one_hot allows at most 40 walkers");
@@ -33,125 +30,83 @@ void ValidateConfig(const MadrlMultiwalkerConfig& c) {
   Require(c.local_ratio >= 0.0f && c.local_ratio <= 1.0f, "local_ratio must be in [0, 1]");
 }
 
+void WalkerWorld::CheckInputs(const MadrlMultiwalkerConfig& c, const Inputs& in) {
+  RequireNotNull(in.actions, "actions");
+  const int64_t n_values = static_cast<int64_t>(c.num_envs) * c.n_walkers * kWalkerActDim;
+  for (int64_t k = 0; k < n_values; ++k)
+    Require(std::isfinite(in.actions[k]), "actions must be finite");
+}
+
+void WalkerWorld::CheckStepOut(const MadrlMultiwalkerStepOut& out) {
+  RequireOutput(out.falls, "falls");
+  RequireOutput(out.episode_falls, "episode_falls");
+  RequireOutput(out.episode_dropped, "episode_dropped");
+  RequireOutput(out.episode_finished, "episode_finished");
+}
+
+namespace {
+
 int64_t NowNs() {
   return std::chrono::duration_cast<std::chrono::nanoseconds>(
              std::chrono::steady_clock::now().time_since_epoch())
       .count();
 }
 
+// Every array of a state (the sizes are the caller's responsibility, as documented).
+void RequireStateArrays(const MadrlMultiwalkerState* state) {
+  RequireNotNull(state, "state");
+  RequireNotNull(state->terrain, "state->terrain");
+  RequireNotNull(state->hulls, "state->hulls");
+  RequireNotNull(state->legs, "state->legs");
+  RequireNotNull(state->package, "state->package");
+  RequireNotNull(state->lidar, "state->lidar");
+  RequireNotNull(state->fallen, "state->fallen");
+  RequireNotNull(state->removed, "state->removed");
+  RequireNotNull(state->contact, "state->contact");
+}
+
 }  // namespace
 }  // namespace madrl
 
-struct MadrlMultiwalker {
-  explicit MadrlMultiwalker(const MadrlMultiwalkerConfig& c)
-      : cfg(c), obs_dim(madrl::WalkerObsDim(c)), pool(std::min(c.num_threads, c.num_envs)) {
-    worlds.reserve(c.num_envs);
-    for (int e = 0; e < c.num_envs; ++e)
-      worlds.push_back(std::make_unique<madrl::WalkerWorld>(cfg));
-  }
-  const MadrlMultiwalkerConfig cfg;
-  const int obs_dim;
-  std::vector<std::unique_ptr<madrl::WalkerWorld>> worlds;  // stable addresses: Box2D keeps them
-  madrl::WorkerPool pool;
-  int64_t call_ns = 0;
+// The handle: config, worlds, statistics and pool (common.hpp), plus the profile's call timer.
+// Never copied or moved: worlds hold references into it and Box2D holds the worlds' addresses.
+struct MadrlMultiwalker : madrl::Batch<madrl::WalkerWorld> {
+  using Batch::Batch;
+  int64_t call_ns = 0;  // wall time inside madrl_multiwalker_step (profile = 1)
 };
-
-namespace {
-
-size_t WalkerRows(const MadrlMultiwalker* env, int e) {
-  return static_cast<size_t>(e) * env->cfg.n_walkers * env->obs_dim;
-}
-
-// One env's share of a step: physics, outputs, and the same-step autoreset.
-void StepEnv(MadrlMultiwalker* env, int e, const float* actions,
-             const MadrlMultiwalkerStepOut& out) {
-  const MadrlMultiwalkerConfig& c = env->cfg;
-  madrl::WalkerWorld& world = *env->worlds[e];
-  const int64_t t0 = world.profiling() ? madrl::NowNs() : 0;
-  float* rows = out.obs + WalkerRows(env, e);
-  const madrl::WalkerOutcome r =
-      world.Step(actions + static_cast<size_t>(e) * c.n_walkers * madrl::kWalkerActDim, rows);
-  world.WriteRewards(out.rewards + static_cast<size_t>(e) * c.n_walkers);
-  out.terminated[e] = r.terminated;
-  out.truncated[e] = r.truncated;
-  out.falls[e] = r.falls;
-  if (r.terminated || r.truncated) {
-    std::memcpy(out.final_obs + WalkerRows(env, e), rows,
-                sizeof(float) * env->obs_dim * c.n_walkers);
-    world.WriteEpisode(e, out);
-    world.Reset(rows);
-  }
-  if (world.profiling()) {
-    world.timers().env_ns += madrl::NowNs() - t0;
-    ++world.timers().steps;
-  }
-}
-
-bool StepOutComplete(const MadrlMultiwalkerStepOut* o) {
-  return o->obs && o->final_obs && o->rewards && o->terminated && o->truncated && o->falls &&
-         o->episode_return && o->episode_local_return && o->episode_global_return &&
-         o->episode_length && o->episode_falls && o->episode_dropped && o->episode_finished;
-}
-
-}  // namespace
 
 MADRL_EXPORT int32_t madrl_multiwalker_create(const MadrlMultiwalkerConfig* config,
                                               MadrlMultiwalker** out) {
-  return madrl::Guard("madrl_multiwalker_create", [&] {
-    madrl::Require(config != nullptr && out != nullptr, "config and out must not be NULL");
-    *out = nullptr;
-    madrl::ValidateConfig(*config);
-    auto env = std::make_unique<MadrlMultiwalker>(*config);
-    std::vector<float> scratch(static_cast<size_t>(config->n_walkers) * env->obs_dim);
-    for (int e = 0; e < config->num_envs; ++e) {
-      env->worlds[e]->Seed(config->seed, static_cast<uint64_t>(e));
-      env->worlds[e]->Reset(scratch.data());
-    }
-    *out = env.release();
-  });
+  return madrl::CreateBatch("madrl_multiwalker_create", config, out);
 }
 
 MADRL_EXPORT int32_t madrl_multiwalker_dims(const MadrlMultiwalker* env,
                                             MadrlMultiwalkerDims* out) {
   return madrl::Guard("madrl_multiwalker_dims", [&] {
-    madrl::Require(env != nullptr && out != nullptr, "env and out must not be NULL");
-    out->num_envs = env->cfg.num_envs;
-    out->n_agents = env->cfg.n_walkers;
-    out->obs_dim = env->obs_dim;
+    madrl::RequireHandle(env);
+    madrl::RequireNotNull(out, "out");
+    out->num_envs = env->num_envs();
+    out->n_agents = env->n_agents();
+    out->obs_dim = env->obs_dim();
     out->act_dim = madrl::kWalkerActDim;
     out->n_lidar = madrl::kWalkerLidar;
-    out->terrain_length = madrl::WalkerTerrainLength(env->cfg);
+    out->terrain_length = madrl::WalkerTerrainLength(env->cfg());
   });
 }
 
 MADRL_EXPORT int32_t madrl_multiwalker_reset(MadrlMultiwalker* env, int32_t reseed,
                                              uint64_t seed, float* obs) {
-  return madrl::Guard("madrl_multiwalker_reset", [&] {
-    madrl::Require(env != nullptr && obs != nullptr, "env and obs must not be NULL");
-    env->pool.Run(env->cfg.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) {
-        if (reseed) env->worlds[e]->Seed(seed, static_cast<uint64_t>(e));
-        env->worlds[e]->Reset(obs + WalkerRows(env, e));
-      }
-    });
-  });
+  return madrl::ResetBatch("madrl_multiwalker_reset", env, reseed, seed, obs);
 }
 
 MADRL_EXPORT int32_t madrl_multiwalker_step(MadrlMultiwalker* env, const float* actions,
                                             const MadrlMultiwalkerStepOut* out) {
   return madrl::Guard("madrl_multiwalker_step", [&] {
-    madrl::Require(env != nullptr && actions != nullptr && out != nullptr,
-                   "env, actions and out must not be NULL");
-    madrl::Require(StepOutComplete(out), "every output buffer must be given");
-    const int64_t t0 = env->cfg.profile ? madrl::NowNs() : 0;
-    const int64_t n_values =
-        static_cast<int64_t>(env->cfg.num_envs) * env->cfg.n_walkers * madrl::kWalkerActDim;
-    for (int64_t k = 0; k < n_values; ++k)
-      madrl::Require(std::isfinite(actions[k]), "actions must be finite");
-    env->pool.Run(env->cfg.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) StepEnv(env, e, actions, *out);
-    });
-    if (env->cfg.profile) env->call_ns += madrl::NowNs() - t0;
+    madrl::RequireHandle(env);
+    const bool profile = env->cfg().profile != 0;
+    const int64_t t0 = profile ? madrl::NowNs() : 0;
+    env->Step({actions}, out);
+    if (profile) env->call_ns += madrl::NowNs() - t0;
   });
 }
 
@@ -159,28 +114,27 @@ MADRL_EXPORT int32_t madrl_multiwalker_get_state(const MadrlMultiwalker* env, in
                                                  MadrlMultiwalkerState* state) {
   return madrl::Guard("madrl_multiwalker_get_state", [&] {
     madrl::RequireEnvIndex(env, env_index);
-    madrl::Require(state && state->terrain && state->hulls && state->legs && state->package &&
-                       state->lidar && state->fallen && state->removed && state->contact,
-                   "state and its arrays must not be NULL");
-    env->worlds[env_index]->GetState(state);
+    madrl::RequireStateArrays(state);
+    env->world(env_index).GetState(state);
   });
 }
 
 MADRL_EXPORT int32_t madrl_multiwalker_profile(MadrlMultiwalker* env, int32_t clear,
                                                MadrlMultiwalkerProfile* out) {
   return madrl::Guard("madrl_multiwalker_profile", [&] {
-    madrl::Require(env != nullptr && out != nullptr, "env and out must not be NULL");
-    if (!env->cfg.profile)
+    madrl::RequireHandle(env);
+    madrl::RequireNotNull(out, "out");
+    if (!env->cfg().profile)
       throw madrl::Error(MADRL_ERR_STATE, "the env was created without profile");
     madrl::WalkerTimers sum;
-    for (auto& world : env->worlds) {
-      const madrl::WalkerTimers& t = world->timers();
+    for (int e = 0; e < env->num_envs(); ++e) {
+      madrl::WalkerTimers& t = env->world(e).timers();
       sum.env_ns += t.env_ns;
       sum.physics_ns += t.physics_ns;
       sum.lidar_ns += t.lidar_ns;
       sum.build_ns += t.build_ns;
       sum.steps += t.steps;
-      if (clear) world->timers() = madrl::WalkerTimers{};
+      if (clear) t = madrl::WalkerTimers{};
     }
     out->call_s = env->call_ns * 1e-9;
     out->env_s = sum.env_ns * 1e-9;

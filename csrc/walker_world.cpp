@@ -124,9 +124,7 @@ WalkerWorld::WalkerWorld(const MadrlMultiwalkerConfig& cfg)
       walkers_(cfg.n_walkers),
       terrain_x_(terrain_length_),
       terrain_y_(terrain_length_),
-      local_(cfg.n_walkers),
-      ep_return_(cfg.n_walkers),
-      ep_local_(cfg.n_walkers) {
+      local_(cfg.n_walkers) {
   for (int j = 0; j < kWalkerLidar; ++j) {
     const double a = 1.5 * j / kWalkerLidar;  // ray 0 straight down, then tilted forward
     ray_offsets_[j] = b2Vec2(static_cast<float>(std::sin(a) * kLidarRange),
@@ -349,19 +347,15 @@ void WalkerWorld::Reset(float* rows) {
   }
   Observe(rows);
   step_ = 0;
-  std::fill(ep_return_.begin(), ep_return_.end(), 0.0);
-  std::fill(ep_local_.begin(), ep_local_.end(), 0.0);
-  ep_global_ = 0.0;
-  ep_length_ = ep_falls_ = ep_dropped_ = ep_finished_ = 0;
+  ep_falls_ = ep_dropped_ = ep_finished_ = 0;
 }
 
-WalkerOutcome WalkerWorld::Step(const float* actions, float* rows) {
-  ApplyActions(actions);
+WalkerOutcome WalkerWorld::Step(const Inputs& in, int env, float* rows) {
+  ApplyActions(in.actions + static_cast<size_t>(env) * n_ * kWalkerActDim);
   PhysicsStep();
   Observe(rows);
   WalkerOutcome out = Rewards();
   ++step_;
-  ++ep_length_;
   if (step_ >= cfg_.max_cycles) {
     if (cfg_.max_cycles_terminates)
       out.terminated = true;  // MNT quirk: the time limit reported as termination
@@ -511,12 +505,6 @@ WalkerOutcome WalkerWorld::Rewards() {
   double sum = 0.0;
   for (double r : local_) sum += r;
   global_ = sum / n_;
-  const double ratio = cfg_.local_ratio;
-  for (int i = 0; i < n_; ++i) {
-    ep_local_[i] += local_[i];
-    ep_return_[i] += ratio * local_[i] + (1.0 - ratio) * global_;
-  }
-  ep_global_ += global_;
   ep_falls_ += out.falls;
   ep_dropped_ = ep_dropped_ || dropped;
   ep_finished_ = ep_finished_ || finished;
@@ -525,22 +513,25 @@ WalkerOutcome WalkerWorld::Rewards() {
 
 // ------------------------------------------------------------------------------ outputs ---
 
-void WalkerWorld::WriteRewards(float* rewards) const {
-  const double ratio = cfg_.local_ratio;
-  for (int i = 0; i < n_; ++i)
-    rewards[i] = static_cast<float>(ratio * local_[i] + (1.0 - ratio) * global_);
+void WalkerWorld::WriteStep(int env, const WalkerOutcome& outcome,
+                            const MadrlMultiwalkerStepOut& out) const {
+  out.falls[env] = outcome.falls;
 }
 
 void WalkerWorld::WriteEpisode(int env, const MadrlMultiwalkerStepOut& out) const {
-  for (int i = 0; i < n_; ++i) {
-    out.episode_return[env * n_ + i] = static_cast<float>(ep_return_[i]);
-    out.episode_local_return[env * n_ + i] = static_cast<float>(ep_local_[i]);
-  }
-  out.episode_global_return[env] = static_cast<float>(ep_global_);
-  out.episode_length[env] = ep_length_;
   out.episode_falls[env] = ep_falls_;
   out.episode_dropped[env] = ep_dropped_;
   out.episode_finished[env] = ep_finished_;
+}
+
+void WalkerWorld::BeginEnvStep() {
+  if (profiling()) env_step_t0_ = NowNs();
+}
+
+void WalkerWorld::EndEnvStep() {
+  if (!profiling()) return;
+  timers_.env_ns += NowNs() - env_step_t0_;
+  ++timers_.steps;
 }
 
 void WalkerWorld::GetState(MadrlMultiwalkerState* s) const {

@@ -1,6 +1,7 @@
 // walker_world.hpp -- the physics core of one Multi-Walker env (spec section 3): a Box2D world
 // with the terrain, the walkers and the package, its contact listener, lidar, observation,
-// rewards and termination.  The batch loop (walker_box2d.cpp) only maps rows to worlds.
+// rewards and termination.  The batch machinery is Batch<WalkerWorld> (common.hpp), which the
+// entry points in walker_box2d.cpp wrap.
 //
 // A world is rebuilt (new b2World) at every reset, so no contact cache, proxy order or sleeping
 // state survives from one episode to the next: an episode depends only on the env's RNG.  All
@@ -35,14 +36,24 @@ struct WalkerTimers {
 };
 
 // What one step produced, read by the batch loop.
-struct WalkerOutcome {
-  bool terminated = false;
-  bool truncated = false;
+struct WalkerOutcome : StepOutcome {
   int falls = 0;  // walkers that fell this step
 };
 
-class WalkerWorld {
+class WalkerWorld : public BatchWorld {
  public:
+  using Config = MadrlMultiwalkerConfig;
+  using StepOut = MadrlMultiwalkerStepOut;
+  struct Inputs {
+    const float* actions;  // [N, 4]
+  };
+
+  static void ValidateConfig(const MadrlMultiwalkerConfig& c);
+  static int NumAgents(const MadrlMultiwalkerConfig& c) { return c.n_walkers; }
+  static int ObsDim(const MadrlMultiwalkerConfig& c) { return WalkerObsDim(c); }
+  static void CheckInputs(const MadrlMultiwalkerConfig& c, const Inputs& in);
+  static void CheckStepOut(const MadrlMultiwalkerStepOut& out);
+
   explicit WalkerWorld(const MadrlMultiwalkerConfig& cfg);
   ~WalkerWorld();
   WalkerWorld(const WalkerWorld&) = delete;
@@ -51,13 +62,18 @@ class WalkerWorld {
   void Seed(uint64_t seed, uint64_t index);
   // Builds a fresh world and writes the first observation into `rows` [n * obs_dim].
   void Reset(float* rows);
-  // One env step: motors from `actions` [n * 4], one Box2D step, observation, rewards.
-  WalkerOutcome Step(const float* actions, float* rows);
+  // One step of env `env`: motors from its actions, one Box2D step, observation, rewards.
+  WalkerOutcome Step(const Inputs& in, int env, float* rows);
 
-  void WriteRewards(float* rewards) const;
+  const double* local_rewards() const { return local_.data(); }
+  double global_reward() const { return global_; }  // the mean of the local rewards
+  void WriteStep(int env, const WalkerOutcome& outcome, const MadrlMultiwalkerStepOut& out) const;
   void WriteEpisode(int env, const MadrlMultiwalkerStepOut& out) const;
   void GetState(MadrlMultiwalkerState* s) const;
 
+  // Profiling: env_ns and steps cover each env's whole share of a step, autoreset included.
+  void BeginEnvStep();
+  void EndEnvStep();
   WalkerTimers& timers() { return timers_; }
   bool profiling() const { return cfg_.profile != 0; }
 
@@ -111,15 +127,14 @@ class WalkerWorld {
   bool game_over_ = false;
   double package_shaping_ = 0.0;
   int step_ = 0;
-  // Rewards of the last step and episode accumulators.
+  // Rewards of the last step and the episode's counters.
   std::vector<double> local_;
   double global_ = 0.0;
-  std::vector<double> ep_return_, ep_local_;
-  double ep_global_ = 0.0;
-  int ep_length_ = 0, ep_falls_ = 0, ep_dropped_ = 0, ep_finished_ = 0;
+  int ep_falls_ = 0, ep_dropped_ = 0, ep_finished_ = 0;
   bool have_spare_normal_ = false;
   double spare_normal_ = 0.0;
   WalkerTimers timers_;
+  int64_t env_step_t0_ = 0;  // BeginEnvStep's clock reading
 };
 
 }  // namespace madrl

@@ -1,14 +1,15 @@
 // waterworld.cpp -- batched Waterworld kernel (spec section 2, the REF dynamics of the paper).
 //
-// WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and
-// velocities in the unit square, its RNG and episode accumulators.  Each class of objects is
-// bucketed into a uniform grid of wide columns and fine rows, with its positions copied in
-// bucket order; sensing walks only the cells that meet the square around the sensing disc, and
+// WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and velocities
+// in the unit square, its RNG and its episode's catch counts; the batch machinery is
+// Batch<WaterworldWorld> (common.hpp), which the entry points at the bottom wrap.  Each class of
+// objects is bucketed into a uniform grid of wide columns and fine rows, with its positions copied
+// in bucket order; sensing walks only the cells that meet the square around the sensing disc, and
 // tests each object in reach only against the rays whose angle it can cover (the two rays around
 // its bearing when it is far enough away), so the cost grows with the objects actually in range.
 // The ray tests run two rays at a time and without data-dependent branches where SSE2 exists (a
-// plain scalar version otherwise).  All arithmetic is in double, in a fixed order (and without
-// FMA contraction), so the kernel matches the plain-Python reference bit for bit.
+// plain scalar version otherwise).  All arithmetic is in double, in a fixed order (and without FMA
+// contraction), so the kernel matches the plain-Python reference bit for bit.
 #include <algorithm>
 #include <cmath>
 #include <cstring>
@@ -101,10 +102,6 @@ int CeilInt(double x) {
   return i < x ? i + 1 : i;
 }
 
-int ObsDim(const MadrlWaterworldConfig& c) {
-  return (c.speed_features ? 7 : 4) * c.n_sensors + 2 + (c.include_id ? 1 : 0);
-}
-
 enum SensedClass { kObstacle = 0, kFood = 1, kPoison = 2, kPursuers = 3 };
 
 // Constants of the ray search for one class of sensed objects, fixed at construction.
@@ -174,6 +171,7 @@ struct Candidate {
 // slot are merged into slot 0 by RaySearch::Finish.  With the direction tables it depends on the
 // sensor count only, so all envs of a handle share one.
 struct RayFan {
+  explicit RayFan(const MadrlWaterworldConfig& cfg) : RayFan(cfg.n_sensors) {}
   explicit RayFan(int k_rays) : k(k_rays), angle(kAngleCells), bracket(kAngleCells) {
     for (int i = 0; i <= k; ++i) {
       const double phi = 2.0 * kPi * (i % k) / k;
@@ -355,8 +353,38 @@ class RaySearch {
   int ties_ = 0;  // lanes that met an exact tie (SSE2)
 };
 
-class WaterworldWorld {
+// Per-step results of one world, handed back to the batch loop (there is no terminal state).
+struct WaterworldOutcome : StepOutcome {
+  int food = 0, poison = 0;  // items caught this step
+};
+
+class WaterworldWorld : public BatchWorld {
  public:
+  using Config = MadrlWaterworldConfig;
+  using StepOut = MadrlWaterworldStepOut;
+  using Shared = RayFan;
+  struct Inputs {
+    const float* actions;  // [N, 2]
+  };
+
+  static void ValidateConfig(const MadrlWaterworldConfig& c);
+  static int NumAgents(const MadrlWaterworldConfig& c) { return c.n_pursuers; }
+  static int ObsDim(const MadrlWaterworldConfig& c) {
+    return (c.speed_features ? 7 : 4) * c.n_sensors + 2 + (c.include_id ? 1 : 0);
+  }
+  static void CheckInputs(const MadrlWaterworldConfig& c, const Inputs& in) {
+    RequireNotNull(in.actions, "actions");
+    const int64_t n_values = 2LL * c.num_envs * c.n_pursuers;
+    for (int64_t k = 0; k < n_values; ++k)
+      Require(std::isfinite(in.actions[k]), "actions must be finite");
+  }
+  static void CheckStepOut(const MadrlWaterworldStepOut& out) {
+    RequireOutput(out.food_caught, "food_caught");
+    RequireOutput(out.poison_caught, "poison_caught");
+    RequireOutput(out.episode_food, "episode_food");
+    RequireOutput(out.episode_poison, "episode_poison");
+  }
+
   WaterworldWorld(const MadrlWaterworldConfig& cfg, const RayFan& rays) : cfg_(cfg), rays_(rays) {
     const double r = cfg.radius;
     InitGroup(&pursuers_, cfg.n_pursuers, r);
@@ -397,8 +425,6 @@ class WaterworldWorld {
     poisoned_.resize(cfg.n_pursuers);
     food_touches_.resize(cfg.n_evaders);
     poison_touches_.resize(cfg.n_poison);
-    ep_return_.resize(cfg.n_pursuers);
-    ep_local_.resize(cfg.n_pursuers);
   }
 
   void Seed(uint64_t seed, uint64_t index) { rng_.Seed(seed, index); }
@@ -418,8 +444,8 @@ class WaterworldWorld {
         g->vel[j] = RandomVelocity(cfg_.evader_speed);
       }
     if (cfg_.reset_advances_one_step) {  // REF: reset returns the obs of a zero-action step
-      int food, poison;
-      Step(zero_actions_.data(), rows, &food, &poison);
+      WaterworldOutcome ignored;
+      Advance(zero_actions_.data(), rows, &ignored);
     } else {
       for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
       Observe(rows, /*with_flags=*/false);
@@ -428,40 +454,24 @@ class WaterworldWorld {
     ClearEpisode();
   }
 
-  // One step; writes the observation rows and reports the catches.
-  void Step(const float* actions, float* rows, int* food_caught, int* poison_caught) {
-    MovePursuers(actions);
-    for (Group* g : {&pursuers_, &food_, &poison_}) BounceOffObstacle(g);
-    for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
-    *food_caught = Contacts(food_, cfg_.n_coop, &food_touches_, &touch_food_, &ate_);
-    *poison_caught = Contacts(poison_, 1, &poison_touches_, &touch_poison_, &poisoned_);
-    Observe(rows, /*with_flags=*/true);
-    int encountered = 0;
-    for (int j = 0; j < cfg_.n_evaders; ++j) encountered += food_touches_[j] > 0;
-    Respawn(&food_, food_touches_, cfg_.n_coop, cfg_.evader_speed);
-    Respawn(&poison_, poison_touches_, 1, cfg_.poison_speed);
-    Rewards(*food_caught, *poison_caught, encountered);
-    for (Group* g : {&food_, &poison_}) MoveAndBounce(g);
-    ++step_;
-    ++ep_length_;
-    ep_food_ += *food_caught;
-    ep_poison_ += *poison_caught;
+  // One step of env `env`; writes its observation rows.
+  WaterworldOutcome Step(const Inputs& in, int env, float* rows) {
+    WaterworldOutcome outcome;
+    Advance(in.actions + 2 * static_cast<size_t>(env) * cfg_.n_pursuers, rows, &outcome);
+    outcome.truncated = step_ >= cfg_.max_cycles;
+    return outcome;
   }
 
-  bool Truncated() const { return step_ >= cfg_.max_cycles; }
+  const double* local_rewards() const { return local_.data(); }
+  double global_reward() const { return team_; }
 
-  void WriteRewards(float* rewards) const {
-    for (int i = 0; i < cfg_.n_pursuers; ++i) rewards[i] = static_cast<float>(Mixed(i));
+  void WriteStep(int env, const WaterworldOutcome& outcome,
+                 const MadrlWaterworldStepOut& out) const {
+    out.food_caught[env] = outcome.food;
+    out.poison_caught[env] = outcome.poison;
   }
 
   void WriteEpisode(int env, const MadrlWaterworldStepOut& out) const {
-    const int n = cfg_.n_pursuers;
-    for (int i = 0; i < n; ++i) {
-      out.episode_return[env * n + i] = static_cast<float>(ep_return_[i]);
-      out.episode_local_return[env * n + i] = static_cast<float>(ep_local_[i]);
-    }
-    out.episode_global_return[env] = static_cast<float>(ep_team_);
-    out.episode_length[env] = ep_length_;
     out.episode_food[env] = ep_food_;
     out.episode_poison[env] = ep_poison_;
   }
@@ -500,6 +510,25 @@ class WaterworldWorld {
   }
 
  private:
+  // The physics of one step (spec 2.2); writes the observation rows and reports the catches.
+  void Advance(const float* actions, float* rows, WaterworldOutcome* caught) {
+    MovePursuers(actions);
+    for (Group* g : {&pursuers_, &food_, &poison_}) BounceOffObstacle(g);
+    for (Group* g : {&pursuers_, &food_, &poison_}) BuildGrid(g);
+    caught->food = Contacts(food_, cfg_.n_coop, &food_touches_, &touch_food_, &ate_);
+    caught->poison = Contacts(poison_, 1, &poison_touches_, &touch_poison_, &poisoned_);
+    Observe(rows, /*with_flags=*/true);
+    int encountered = 0;
+    for (int j = 0; j < cfg_.n_evaders; ++j) encountered += food_touches_[j] > 0;
+    Respawn(&food_, food_touches_, cfg_.n_coop, cfg_.evader_speed);
+    Respawn(&poison_, poison_touches_, 1, cfg_.poison_speed);
+    Rewards(caught->food, caught->poison, encountered);
+    for (Group* g : {&food_, &poison_}) MoveAndBounce(g);
+    ++step_;
+    ep_food_ += caught->food;
+    ep_poison_ += caught->poison;
+  }
+
   static void InitGroup(Group* g, int n, double radius) {
     g->radius = radius;
     g->pos.assign(n, Vec2{});
@@ -524,17 +553,7 @@ class WaterworldWorld {
     }
   }
 
-  double Mixed(int i) const {
-    const double ratio = cfg_.local_ratio;
-    return ratio * local_[i] + (1.0 - ratio) * team_;
-  }
-
-  void ClearEpisode() {
-    std::fill(ep_return_.begin(), ep_return_.end(), 0.0);
-    std::fill(ep_local_.begin(), ep_local_.end(), 0.0);
-    ep_team_ = 0.0;
-    ep_length_ = ep_food_ = ep_poison_ = 0;
-  }
+  void ClearEpisode() { ep_food_ = ep_poison_ = 0; }
 
   // Uniform position whose centre is farther than 2 * radius + R_o from the obstacle centre.
   Vec2 Place(double radius) {
@@ -791,11 +810,6 @@ class WaterworldWorld {
       team /= n;
     }
     team_ = team;
-    ep_team_ += team;
-    for (int i = 0; i < n; ++i) {
-      ep_local_[i] += local_[i];
-      ep_return_[i] += Mixed(i);
-    }
   }
 
   // Step 10: drift, bouncing off the walls (REF quirk: only when both coordinates are out).
@@ -933,14 +947,11 @@ class WaterworldWorld {
   std::vector<int> food_touches_, poison_touches_;
   std::vector<float> zero_actions_;
   double team_ = 0.0;
-  std::vector<double> ep_return_, ep_local_;
-  double ep_team_ = 0.0;
-  int ep_length_ = 0, ep_food_ = 0, ep_poison_ = 0;
+  int ep_food_ = 0, ep_poison_ = 0;  // items caught in the episode
 };
 
-void ValidateConfig(const MadrlWaterworldConfig& c) {
-  Require(c.num_envs >= 1, "num_envs must be >= 1");
-  Require(c.num_threads >= 1 && c.num_threads <= 256, "num_threads must be in [1, 256]");
+// Checked after the num_envs / num_threads checks every task shares (ValidateBatchConfig).
+void WaterworldWorld::ValidateConfig(const MadrlWaterworldConfig& c) {
   Require(c.n_pursuers >= 1 && c.n_pursuers <= 100000, "n_pursuers must be in [1, 100000]");
   Require(c.n_evaders >= 0 && c.n_poison >= 0, "n_evaders and n_poison must be >= 0");
   Require(c.n_coop >= 1, "n_coop must be >= 1");
@@ -957,100 +968,55 @@ void ValidateConfig(const MadrlWaterworldConfig& c) {
   Require(c.local_ratio >= 0.0f && c.local_ratio <= 1.0f, "local_ratio must be in [0, 1]");
 }
 
-}  // namespace
-}  // namespace madrl
-
-struct MadrlWaterworld {
-  explicit MadrlWaterworld(const MadrlWaterworldConfig& c)
-      : cfg(c), rays(c.n_sensors), pool(std::min(c.num_threads, c.num_envs)) {
-    worlds.reserve(c.num_envs);
-    for (int e = 0; e < c.num_envs; ++e) worlds.emplace_back(cfg, rays);
-  }
-  const MadrlWaterworldConfig cfg;
-  const madrl::RayFan rays;
-  std::vector<madrl::WaterworldWorld> worlds;
-  madrl::WorkerPool pool;
-};
-
-namespace {
-
-size_t WaterworldRows(const MadrlWaterworld* env, int e) {
-  return static_cast<size_t>(e) * env->cfg.n_pursuers * madrl::ObsDim(env->cfg);
+// Every array of a state (the sizes are the caller's responsibility, as documented).
+void RequireStateArrays(const MadrlWaterworldState* state) {
+  RequireNotNull(state, "state");
+  RequireNotNull(state->obstacle, "state->obstacle");
+  RequireNotNull(state->pursuer_pos, "state->pursuer_pos");
+  RequireNotNull(state->pursuer_vel, "state->pursuer_vel");
+  RequireNotNull(state->food_pos, "state->food_pos");
+  RequireNotNull(state->food_vel, "state->food_vel");
+  RequireNotNull(state->poison_pos, "state->poison_pos");
+  RequireNotNull(state->poison_vel, "state->poison_vel");
 }
 
 }  // namespace
+}  // namespace madrl
+
+// The handle: config, ray tables, worlds, statistics and pool (common.hpp).  Never copied or
+// moved: worlds hold references into it.
+struct MadrlWaterworld : madrl::Batch<madrl::WaterworldWorld> {
+  using Batch::Batch;
+};
 
 MADRL_EXPORT int32_t madrl_waterworld_create(const MadrlWaterworldConfig* config,
                                              MadrlWaterworld** out) {
-  return madrl::Guard("madrl_waterworld_create", [&] {
-    madrl::Require(config != nullptr && out != nullptr, "config and out must not be NULL");
-    *out = nullptr;
-    madrl::ValidateConfig(*config);
-    auto env = std::make_unique<MadrlWaterworld>(*config);
-    std::vector<float> scratch(static_cast<size_t>(config->n_pursuers) * madrl::ObsDim(*config));
-    for (int e = 0; e < config->num_envs; ++e) {
-      env->worlds[e].Seed(config->seed, static_cast<uint64_t>(e));
-      env->worlds[e].Reset(scratch.data());
-    }
-    *out = env.release();
-  });
+  return madrl::CreateBatch("madrl_waterworld_create", config, out);
 }
 
 MADRL_EXPORT int32_t madrl_waterworld_dims(const MadrlWaterworld* env, MadrlWaterworldDims* out) {
   return madrl::Guard("madrl_waterworld_dims", [&] {
-    madrl::Require(env != nullptr && out != nullptr, "env and out must not be NULL");
-    out->num_envs = env->cfg.num_envs;
-    out->n_agents = env->cfg.n_pursuers;
-    out->n_evaders = env->cfg.n_evaders;
-    out->n_poison = env->cfg.n_poison;
-    out->n_sensors = env->cfg.n_sensors;
-    out->obs_dim = madrl::ObsDim(env->cfg);
+    madrl::RequireHandle(env);
+    madrl::RequireNotNull(out, "out");
+    out->num_envs = env->num_envs();
+    out->n_agents = env->n_agents();
+    out->n_evaders = env->cfg().n_evaders;
+    out->n_poison = env->cfg().n_poison;
+    out->n_sensors = env->cfg().n_sensors;
+    out->obs_dim = env->obs_dim();
   });
 }
 
 MADRL_EXPORT int32_t madrl_waterworld_reset(MadrlWaterworld* env, int32_t reseed, uint64_t seed,
                                             float* obs) {
-  return madrl::Guard("madrl_waterworld_reset", [&] {
-    madrl::Require(env != nullptr && obs != nullptr, "env and obs must not be NULL");
-    env->pool.Run(env->cfg.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) {
-        if (reseed) env->worlds[e].Seed(seed, static_cast<uint64_t>(e));
-        env->worlds[e].Reset(obs + WaterworldRows(env, e));
-      }
-    });
-  });
+  return madrl::ResetBatch("madrl_waterworld_reset", env, reseed, seed, obs);
 }
 
 MADRL_EXPORT int32_t madrl_waterworld_step(MadrlWaterworld* env, const float* actions,
                                            const MadrlWaterworldStepOut* out) {
   return madrl::Guard("madrl_waterworld_step", [&] {
-    madrl::Require(env != nullptr && actions != nullptr && out != nullptr,
-                   "env, actions and out must not be NULL");
-    const MadrlWaterworldConfig& c = env->cfg;
-    const int64_t n_values = 2LL * c.num_envs * c.n_pursuers;
-    for (int64_t k = 0; k < n_values; ++k)
-      madrl::Require(std::isfinite(actions[k]), "actions must be finite");
-    const size_t obs_dim = madrl::ObsDim(c);
-    env->pool.Run(c.num_envs, [&](int begin, int end) {
-      for (int e = begin; e < end; ++e) {
-        madrl::WaterworldWorld& world = env->worlds[e];
-        float* rows = out->obs + WaterworldRows(env, e);
-        int food, poison;
-        world.Step(actions + 2 * static_cast<size_t>(e) * c.n_pursuers, rows, &food, &poison);
-        world.WriteRewards(out->rewards + static_cast<size_t>(e) * c.n_pursuers);
-        const bool truncated = world.Truncated();
-        out->terminated[e] = 0;
-        out->truncated[e] = truncated;
-        out->food_caught[e] = food;
-        out->poison_caught[e] = poison;
-        if (truncated) {
-          std::memcpy(out->final_obs + WaterworldRows(env, e), rows,
-                      sizeof(float) * obs_dim * c.n_pursuers);
-          world.WriteEpisode(e, *out);
-          world.Reset(rows);
-        }
-      }
-    });
+    madrl::RequireHandle(env);
+    env->Step({actions}, out);
   });
 }
 
@@ -1058,11 +1024,8 @@ MADRL_EXPORT int32_t madrl_waterworld_get_state(const MadrlWaterworld* env, int3
                                                 MadrlWaterworldState* state) {
   return madrl::Guard("madrl_waterworld_get_state", [&] {
     madrl::RequireEnvIndex(env, env_index);
-    madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
-                       state->food_pos && state->food_vel && state->poison_pos &&
-                       state->poison_vel,
-                   "state and its arrays must not be NULL");
-    env->worlds[env_index].GetState(state);
+    madrl::RequireStateArrays(state);
+    env->world(env_index).GetState(state);
   });
 }
 
@@ -1070,11 +1033,8 @@ MADRL_EXPORT int32_t madrl_waterworld_set_state(MadrlWaterworld* env, int32_t en
                                                 const MadrlWaterworldState* state, float* obs) {
   return madrl::Guard("madrl_waterworld_set_state", [&] {
     madrl::RequireEnvIndex(env, env_index);
-    madrl::Require(state && state->obstacle && state->pursuer_pos && state->pursuer_vel &&
-                       state->food_pos && state->food_vel && state->poison_pos &&
-                       state->poison_vel && obs,
-                   "state, its arrays and obs must not be NULL");
-    env->worlds[env_index].SetState(*state, obs + WaterworldRows(env, env_index));
+    madrl::RequireStateArrays(state);
+    env->SetState(env_index, *state, obs);
   });
 }
 
