@@ -13,6 +13,7 @@ masks ``info["_final_obs"]`` and ``info["_episode"]`` say which envs ended.
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from typing import Any
 
 import gymnasium as gym
@@ -62,9 +63,14 @@ def check_bools(cfg: Any, names: tuple[str, ...]) -> None:
 
 def config_struct(ctype: str, cfg: Any, enums: dict[str, dict[str, int]], **runtime: Any):
     """The C config struct of a validated config dataclass: field for field, string options
-    mapped through ``enums``, plus the runtime fields (num_envs, num_threads, seed)."""
+    mapped through ``enums``, plus the runtime fields (num_envs, num_threads, seed).
+
+    The struct's fields and the dataclass fields plus ``runtime`` must correspond one to one: a
+    C field left out would silently stay 0, so any mismatch raises ``TypeError`` naming it.
+    """
     from madrl_fast._native import ffi
 
+    check_mirrors(ctype, cfg, runtime, enums)
     c = ffi.new(ctype)
     for name, value in runtime.items():
         setattr(c, name, value)
@@ -72,6 +78,33 @@ def config_struct(ctype: str, cfg: Any, enums: dict[str, dict[str, int]], **runt
         value = getattr(cfg, field.name)
         setattr(c, field.name, enums[field.name][value] if field.name in enums else value)
     return c
+
+
+def check_mirrors(ctype: str, cfg: Any, runtime: Iterable[str], enums: Iterable[str] = ()) -> None:
+    """Raises ``TypeError`` unless the C struct ``ctype`` has exactly the fields of the config
+    dataclass ``cfg`` plus the ``runtime`` names, naming every field either side lacks."""
+    from madrl_fast._native import ffi
+
+    struct = ffi.typeof(ctype)
+    if struct.kind == "pointer":
+        struct = struct.item
+    c_names = {name for name, _ in struct.fields}
+    config_names = {f.name for f in dataclasses.fields(cfg)}
+    runtime = set(runtime)
+    problems = []
+    if missing := sorted(c_names - config_names - runtime):
+        problems.append(f"C fields without a Python twin: {missing}")
+    if extra := sorted((config_names | runtime) - c_names):
+        problems.append(f"Python fields without a C twin: {extra}")
+    if twice := sorted(config_names & runtime):
+        problems.append(f"fields given both by the config and at runtime: {twice}")
+    if stray := sorted(set(enums) - config_names):
+        problems.append(f"enum mappings for fields the config lacks: {stray}")
+    if problems:
+        raise TypeError(
+            f"{struct.cname} and {type(cfg).__name__} must correspond field for field; "
+            + "; ".join(problems)
+        )
 
 
 def check_seed(seed: Any) -> int | None:
