@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -75,7 +76,7 @@ def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
         env_options=dict(LEARNING_ENV),
         num_envs=16,
         batch_size=2400,
-        iterations=12,
+        iterations=20,
         seed=seed,
         eval_episodes=48,
         log_every=1000,
@@ -83,13 +84,14 @@ def test_ps_trpo_improves_global_return_on_tiny_pursuit(tmp_path, capsys, seed):
     )
     result = run_quiet((run, learner), capsys)
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    assert [r["iteration"] for r in rows] == list(range(1, 13))
-    assert [r["agent_steps"] for r in rows] == [2400 * i for i in range(1, 13)]
-    assert result["agent_steps"] == 12 * 2400
+    assert [r["iteration"] for r in rows] == list(range(1, 21))
+    assert [r["agent_steps"] for r in rows] == [2400 * i for i in range(1, 21)]
+    assert result["agent_steps"] == 20 * 2400
     assert rows[0]["episodes"] >= 16
-    first = rows[0]["global_return"]
+    # Training episodes are noisy (about 16 per iteration): compare three iterations' means.
+    first = np.mean([r["global_return"] for r in rows[:3]])
     last = np.mean([r["global_return"] for r in rows[-3:]])
-    assert last > first + 0.5, [round(r["global_return"], 2) for r in rows]
+    assert last > first + 1.0, [round(r["global_return"], 2) for r in rows]
     assert all(r["kl"] <= learner.max_kl * 1.0001 for r in rows)
     # The trained policy also beats the random one in the final evaluation.
     assert result["eval"]["mean_return"] > result["eval"]["random"]["mean_return"]
@@ -409,3 +411,115 @@ def test_evaluate_cli_writes_json(tmp_path, capsys):
     assert result["iteration"] == 1
     saved = json.loads((run_dir / "eval.json").read_text())
     assert {"mean_return", "stderr", "episodes"} <= set(saved)
+
+
+# ------------------------------------------------------------------------------------------------
+# budgets, output, graceful stops, user errors
+
+
+def test_a_time_budget_without_an_iteration_count_binds(tmp_path, capsys):
+    run, learner = tiny_config(tmp_path / "run", iterations=None, time_budget_minutes=2 / 60)
+    result = train.train(run, learner)
+    assert result["stop_reason"] == "time_budget" and result["iteration"] > 3  # not 100
+    assert RunConfig().iteration_limit == 100 and run.iteration_limit == math.inf
+    out = capsys.readouterr().out
+    assert out.splitlines()[0] == f"run directory: {tmp_path / 'run'}"  # printed at the start
+
+
+def test_the_time_budget_bar_counts_seconds_of_the_budget(tmp_path, capsys):
+    run, learner = tiny_config(
+        tmp_path / "run", iterations=None, time_budget_minutes=1 / 60, progress="bar"
+    )
+    train.train(run, learner)
+    err = capsys.readouterr().err
+    assert "(time budget)" in err and "/1 s [" in err and "agent-steps/s" in err
+
+
+def test_lines_report_each_interval_once_with_its_episode_count(tmp_path, capsys):
+    run, learner = tiny_config(tmp_path / "run", iterations=6, log_every=3, progress="lines")
+    train.train(run, learner)
+    captured = capsys.readouterr()
+    lines = [line for line in captured.out.splitlines() if line.startswith("iter ")]
+    assert len(lines) == 2 and captured.err == ""  # no bar beside the lines
+    # T = 4 steps of 5-step episodes in 3 envs: 3 iterations end 6 episodes (a seeded reset
+    # every 10 iterations here, so none is cut).
+    assert "(mean of 6 episodes, iters 1-3)" in lines[0]
+    assert "(mean of 6 episodes, iters 4-6)" in lines[1]
+    assert "eval (3 episodes): trained" in captured.out and " ± " in captured.out
+
+
+def _signal_during_update(monkeypatch, at_iteration: int, signals: list[int]) -> None:
+    """The learner's update raises ``signals`` in this process at its ``at_iteration``-th call."""
+    from madrl_fast.algos.trpo import TRPOLearner
+
+    update, calls = TRPOLearner.update, []
+
+    def signalling_update(self, batch):
+        calls.append(1)
+        if len(calls) == at_iteration:
+            for sig in signals:
+                signal.raise_signal(sig)
+        return update(self, batch)
+
+    monkeypatch.setattr(TRPOLearner, "update", signalling_update)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_stops_after_the_iteration_then_checkpoints_evaluates_and_plots(
+    tmp_path, capsys, monkeypatch, sig
+):
+    _signal_during_update(monkeypatch, 2, [sig])
+    result = train.train(*tiny_config(tmp_path / "run", iterations=50))
+    assert result["stop_reason"] == signal.Signals(sig).name and result["iteration"] == 2
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert checkpoint["runner"]["iteration"] == 2
+    assert json.loads((tmp_path / "run" / "eval.json").read_text())["episodes"] == 3
+    assert (tmp_path / "run" / "learning_curve.png").exists()
+    assert "stopping after this iteration" in capsys.readouterr().err
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+
+
+def test_a_second_signal_abandons_the_iteration_and_skips_the_evaluation(
+    tmp_path, capsys, monkeypatch
+):
+    _signal_during_update(monkeypatch, 3, [signal.SIGINT, signal.SIGINT])
+    result = train.train(*tiny_config(tmp_path / "run", iterations=50))
+    assert result["stop_reason"] == "interrupted" and result["eval"] is None
+    assert result["iteration"] == 2  # the third iteration was abandoned
+    checkpoint = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert checkpoint["runner"]["iteration"] == 2
+    assert not (tmp_path / "run" / "eval.json").exists()
+    assert (tmp_path / "run" / "learning_curve.png").exists()
+    assert "evaluation skipped" in capsys.readouterr().out
+    monkeypatch.undo()
+    resumed = run_quiet(resume(tmp_path / "run", iterations=4), capsys)
+    assert resumed["iteration"] == 4
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--resume", "{tmp}/missing"], "no config.json"),
+        (["--policy", "cnn", "--run-dir", "{tmp}/run"], "needs image observations"),
+        (["--env-option", "colour=1", "--run-dir", "{tmp}/run"], "unknown pursuit option"),
+    ],
+)
+def test_cli_user_errors_are_one_line_and_leave_no_run_directory(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_info:
+        train.main([a.format(tmp=tmp_path) for a in argv])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1 and "Traceback" not in err
+    assert not (tmp_path / "run").exists()
+
+
+def test_cli_refuses_an_existing_run_and_a_damaged_checkpoint(tmp_path, capsys):
+    run_quiet(tiny_config(tmp_path / "run", iterations=1), capsys)
+    with pytest.raises(SystemExit):
+        train.main(["--run-dir", str(tmp_path / "run")])
+    assert "continue it with --resume" in capsys.readouterr().err
+    (tmp_path / "run" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(SystemExit):
+        train.main(["--resume", str(tmp_path / "run"), "--iterations", "2"])
+    err = capsys.readouterr().err
+    assert "unreadable checkpoint" in err and len(err.strip().splitlines()) == 1

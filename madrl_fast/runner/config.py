@@ -17,6 +17,7 @@ import madrl_fast as mf
 from madrl_fast import registry
 from madrl_fast.algos.base import ALGOS
 
+DEFAULT_ITERATIONS = 100  # without a time budget or an explicit count
 AUTO_RESET_EPISODES = 10  # env_reset_every=0: reset after about this many max_cycles of steps
 
 
@@ -40,15 +41,16 @@ class RunConfig:
     """Envs stepped in parallel."""
     num_threads: int = 1
     """Threads the env kernel splits the envs over."""
-    torch_threads: int = 0
-    """torch intra-op threads for the run (0 = torch's default); 1 is much faster for small nets
-    on a busy machine."""
+    torch_threads: int = 1
+    """torch intra-op threads for the run (0 = torch's default). One thread is the default: for
+    these small networks, thread hand-offs cost more than they save (README, "Threads")."""
     reward: Literal["local", "global"] = "local"
     """Training reward: the env's local_ratio 1 (local, REF) or 0 (team mean)."""
     seed: int = 0
     """Seeds the networks' initialisation, action sampling and env resets."""
-    iterations: int = 100
-    """Learner iterations to run in total (a resumed run continues up to this count)."""
+    iterations: int | None = None
+    """Learner iterations in total (a resumed run continues up to this count); None = 100, or
+    no limit when a time budget is given."""
     env_reset_every: int = 0
     """Iterations between seeded resets of all envs (episodes in flight are cut); 0 = auto."""
     run_dir: str | None = None
@@ -59,10 +61,12 @@ class RunConfig:
     """Episodes of the final evaluation (spec 5.8: 50 runs)."""
     eval_deterministic: bool = False
     """Evaluate the policy's mode instead of sampling (REF evaluates stochastically)."""
-    log_every: int = 1
-    """Print a progress line every this many iterations."""
-    progress: bool = True
-    """Show a tqdm progress bar (iteration, agent-steps/s, returns) on stderr."""
+    log_every: int = 10
+    """With progress "lines": one line every this many iterations (returns averaged over the
+    episodes that ended in them)."""
+    progress: Literal["auto", "bar", "lines", "off"] = "auto"
+    """Progress output: a tqdm bar on stderr, lines on stdout, or nothing; "auto" = the bar on
+    a terminal, lines otherwise."""
     checkpoint_every: int = 1
     """Write checkpoint.pt every this many iterations (and always at the end)."""
     resume: str | None = None
@@ -70,7 +74,9 @@ class RunConfig:
 
     def __post_init__(self) -> None:
         self.env_options = dict(self.env_options)
-        positive = ("num_envs", "num_threads", "iterations", "eval_episodes", "log_every")
+        if isinstance(self.progress, bool):  # progress=True/False: a bar, or plain lines
+            self.progress = "bar" if self.progress else "lines"
+        positive = ("num_envs", "num_threads", "eval_episodes", "log_every")
         positive += ("checkpoint_every",)
         checks = {n: _is_int(getattr(self, n)) and getattr(self, n) >= 1 for n in positive}
         checks |= {
@@ -78,6 +84,9 @@ class RunConfig:
             "env_reset_every": _is_int(self.env_reset_every) and self.env_reset_every >= 0,
             "torch_threads": _is_int(self.torch_threads) and self.torch_threads >= 0,
             "reward": self.reward in ("local", "global"),
+            "iterations": self.iterations is None
+            or (_is_int(self.iterations) and self.iterations >= 1),
+            "progress": self.progress in ("auto", "bar", "lines", "off"),
             "time_budget_minutes": self.time_budget_minutes is None or self.time_budget_minutes > 0,
         }
         for name, ok in checks.items():
@@ -92,6 +101,13 @@ class RunConfig:
                 "RunConfig.env_options: set the training reward with reward, not local_ratio or "
                 "shared_reward"
             )
+
+    @property
+    def iteration_limit(self) -> float:
+        """``iterations``, resolved: 100 by default, unlimited (inf) under a time budget."""
+        if self.iterations is not None:
+            return self.iterations
+        return math.inf if self.time_budget_minutes is not None else DEFAULT_ITERATIONS
 
     def make_env(self, num_envs: int, seed: int = 0) -> Any:
         """The task's VecEnv with the training reward mix (``reward`` -> ``local_ratio``, for the

@@ -24,6 +24,10 @@ Run directory:
 A resumed run (``resume=RUN_DIR``) takes its config from ``config.json`` except the run-control
 fields, restores the learner, torch's generator and the source (which replays its env), and
 continues bit-for-bit like an uninterrupted run.
+
+The first Ctrl-C or SIGTERM stops the run after the current iteration, then checkpoints,
+evaluates and plots as at any stop; a second one abandons the iteration (the last checkpoint
+stands) or skips the evaluation (``runner.stops``).
 """
 
 from __future__ import annotations
@@ -38,20 +42,15 @@ from typing import Any
 
 import torch
 from torch.utils.tensorboard import SummaryWriter
-from tqdm.auto import tqdm
 
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, learner_class
 from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all
 from madrl_fast.runner.config import RUN_CONTROL_FIELDS, RunConfig
 from madrl_fast.runner.files import json_default, load_checkpoint, save_checkpoint, write_json
-from madrl_fast.runner.metrics import (
-    RUN_METRIC_FIELDS,
-    MetricsLog,
-    bar_postfix,
-    log_scalars,
-    progress_line,
-)
+from madrl_fast.runner.metrics import RUN_METRIC_FIELDS, MetricsLog, log_scalars
 from madrl_fast.runner.plot import plot_learning_curve
+from madrl_fast.runner.progress import Progress
+from madrl_fast.runner.stops import StopRequest
 from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
 from madrl_fast.sources.local import LocalSource
 
@@ -95,18 +94,20 @@ def _default_run_dir(run: RunConfig) -> Path:
     return Path("runs") / f"{run.env}-seed{run.seed}-{stamp}"
 
 
-def train(run: RunConfig, learner_config: LearnerConfig | None = None) -> dict[str, Any]:
-    """Runs (or resumes) a training run; returns ``{"run_dir", "iteration", "agent_steps",
-    "stop_reason", "eval"}`` (``stop_reason``: "iterations" or "time_budget").
+def prepare(run: RunConfig, learner_config: LearnerConfig | None = None) -> Session:
+    """Everything before the first iteration: resolves a resume, loads its checkpoint, builds the
+    env and the learner, and creates the run directory only once all of that worked.
 
-    ``learner_config`` defaults to the learner's defaults; on resume the saved one is used.
+    The errors a user can cause surface here (``ValueError``/``TypeError`` for bad settings,
+    ``FileNotFoundError`` for a missing run, ``FileExistsError`` for a taken run directory), so
+    a failed start leaves no run directory behind.  ``Session.run()`` then trains.
     """
-    session_start = time.perf_counter()
     run, learner_config = _resolve_resume(run, learner_config)
-    if not isinstance(learner_config, learner_class(run.algo).config_class):
+    cls = learner_class(run.algo)
+    if not isinstance(learner_config, cls.config_class):
         raise TypeError(
-            f"learner_config: algo {run.algo!r} takes a "
-            f"{learner_class(run.algo).config_class.__name__}, got {type(learner_config).__name__}"
+            f"learner_config: algo {run.algo!r} takes a {cls.config_class.__name__}, got "
+            f"{type(learner_config).__name__}"
         )
     run_dir = Path(run.run_dir) if run.run_dir else _default_run_dir(run)
     ckpt_path = run_dir / "checkpoint.pt"
@@ -123,22 +124,34 @@ def train(run: RunConfig, learner_config: LearnerConfig | None = None) -> dict[s
 
     env = run.make_env(run.num_envs, run.seed)
     threads = torch.get_num_threads()
-    if run.torch_threads:
-        torch.set_num_threads(run.torch_threads)
     try:
-        # The learner checks the task before the run directory exists: a config that cannot
-        # run leaves nothing behind.
+        if run.torch_threads:
+            torch.set_num_threads(run.torch_threads)
         torch.manual_seed(run.seed)  # network initialisation, then action sampling
-        learner = learner_class(run.algo)(learner_config, EnvSpec.of(env), run.seed)
-        run_dir.mkdir(parents=True, exist_ok=True)
-        return _Session(run, learner_config, learner, env, run_dir, session_start).run(checkpoint)
-    finally:
-        torch.set_num_threads(threads)  # a process-wide setting: leave it as found
+        learner = cls(learner_config, EnvSpec.of(env), run.seed)
+        session = Session(run, learner_config, learner, env, run_dir, checkpoint, threads)
+    except BaseException:
+        torch.set_num_threads(threads)
         env.close()
+        raise
+    run_dir.mkdir(parents=True, exist_ok=True)
+    return session
 
 
-class _Session:
-    """One process's share of a run: from a fresh start or a checkpoint to the stop."""
+def train(run: RunConfig, learner_config: LearnerConfig | None = None) -> dict[str, Any]:
+    """Runs (or resumes) a training run; returns ``{"run_dir", "iteration", "agent_steps",
+    "stop_reason", "eval"}`` (``stop_reason``: "iterations", "time_budget", "SIGINT" or
+    "SIGTERM" for a graceful stop, "interrupted" when a second signal abandoned the iteration;
+    ``eval`` is None when the evaluation was skipped).
+
+    ``learner_config`` defaults to the learner's defaults; on resume the saved one is used.
+    """
+    return prepare(run, learner_config).run()
+
+
+class Session:
+    """One process's share of a run: from a fresh start or a checkpoint to the stop.  Owns the
+    env (through its source) and torch's thread setting until ``run`` returns."""
 
     def __init__(
         self,
@@ -147,10 +160,13 @@ class _Session:
         learner: Any,
         env: Any,
         run_dir: Path,
-        session_start: float,
+        checkpoint: dict[str, Any] | None,
+        torch_threads_before: int,
     ) -> None:
+        self.session_start = time.perf_counter()
         self.run_config, self.learner_config, self.learner = run, learner_config, learner
-        self.env, self.run_dir, self.session_start = env, run_dir, session_start
+        self.env, self.run_dir, self.checkpoint = env, run_dir, checkpoint
+        self._threads_before = torch_threads_before
         self.steps = learner.steps_per_iteration(env.num_envs)
         self.source = LocalSource(env, run.seed, run.resolve_env_reset_every(env, self.steps))
         self.source.bind(learner.actor("stochastic"))
@@ -200,8 +216,17 @@ class _Session:
             "policy_parameters": sum(p.numel() for p in self.learner.policy.parameters()),
         }
 
-    def run(self, checkpoint: dict[str, Any] | None) -> dict[str, Any]:
-        run, learner = self.run_config, self.learner
+    def run(self) -> dict[str, Any]:
+        try:
+            with StopRequest() as stop:
+                return self._run(stop)
+        finally:
+            torch.set_num_threads(self._threads_before)  # process-wide: leave it as found
+            self.source.close()
+
+    def _run(self, stop: StopRequest) -> dict[str, Any]:
+        run, learner, checkpoint = self.run_config, self.learner, self.checkpoint
+        print(f"run directory: {self.run_dir}", flush=True)
         if checkpoint is not None:
             self._restore(checkpoint)
         write_json(
@@ -216,20 +241,27 @@ class _Session:
         writer = SummaryWriter(
             str(self.run_dir / "tensorboard"), purge_step=self.iteration + 1 if resumed else None
         )
-        stop_reason = self._loop(metrics, writer, saved_at=self.iteration if resumed else -1)
-        result = self._evaluate()
-        result.update(iteration=self.iteration, agent_steps=self.agent_steps)
-        result["stop_reason"] = stop_reason
-        write_json(self.run_dir / "eval.json", result)
-        for name in ("policy", "heuristic", "random"):
-            if result.get(name) is not None:
-                mean = result[name]["mean_return"]
-                writer.add_scalar(f"eval/{name}_mean_return", mean, self.iteration)
-        writer.close()
+        try:
+            stop_reason = self._loop(metrics, writer, stop, self.iteration if resumed else -1)
+            result = None
+            if stop_reason != "interrupted":
+                result = self._evaluate()
+            if result is None:
+                print("evaluation skipped", flush=True)
+            else:
+                result.update(iteration=self.iteration, agent_steps=self.agent_steps)
+                result["stop_reason"] = stop_reason
+                write_json(self.run_dir / "eval.json", result)
+                for name in ("policy", "heuristic", "random"):
+                    if result.get(name) is not None:
+                        mean = result[name]["mean_return"]
+                        writer.add_scalar(f"eval/{name}_mean_return", mean, self.iteration)
+                print(_eval_line(result, run.eval_episodes), flush=True)
+        finally:
+            writer.close()
         plot_learning_curve(
             self.run_dir / "metrics.csv", self.run_dir / "learning_curve.png", result
         )
-        print(_eval_line(result, run.eval_episodes), flush=True)
         return {
             "run_dir": str(self.run_dir),
             "iteration": self.iteration,
@@ -238,21 +270,29 @@ class _Session:
             "eval": result,
         }
 
-    def _loop(self, metrics: MetricsLog, writer: SummaryWriter, saved_at: int) -> str:
+    def _loop(
+        self, metrics: MetricsLog, writer: SummaryWriter, stop: StopRequest, saved_at: int
+    ) -> str:
+        """Iterates until the limit, the budget or a stop request; returns why it stopped."""
         run, learner, source = self.run_config, self.learner, self.source
+        limit = run.iteration_limit
         budget_s = math.inf if run.time_budget_minutes is None else 60 * run.time_budget_minutes
         last_iteration_s = 0.0
         stop_reason = "iterations"
-        bar = tqdm(
-            total=run.iterations,
-            initial=self.iteration,
-            disable=not run.progress,
-            unit="it",
-            dynamic_ncols=True,
-            desc=f"{run.algo} {run.env}",
+        progress = Progress(
+            run.progress,
+            f"{run.algo} {run.env}",
+            limit,
+            self.iteration,
+            budget_s,
+            run.log_every,
+            tuple(learner.metric_fields),
         )
         try:
-            while self.iteration < run.iterations:
+            while self.iteration < limit:
+                if stop.requested:
+                    stop_reason = stop.signal_name or "interrupted"
+                    break
                 if time.perf_counter() - self.session_start + last_iteration_s > budget_s:
                     stop_reason = "time_budget"
                     break
@@ -261,7 +301,7 @@ class _Session:
                 learned = learner.update(batch)
                 self.iteration += 1
                 self.agent_steps += batch.agent_steps
-                if self.iteration % run.checkpoint_every == 0 or self.iteration == run.iterations:
+                if self.iteration % run.checkpoint_every == 0 or self.iteration == limit:
                     # The checkpoint's clock excludes its own write; the metrics row includes it.
                     self._checkpoint(self.wall_time + time.perf_counter() - t_start)
                     saved_at = self.iteration
@@ -279,29 +319,36 @@ class _Session:
                 metrics.append(row)
                 log_scalars(writer, row)
                 last_iteration_s = loop_s
-                bar.update(1)
-                bar.set_postfix_str(bar_postfix(row), refresh=False)
-                if self.iteration % run.log_every == 0 or self.iteration == run.iterations:
-                    bar.write(progress_line(row, run.iterations, tuple(learner.metric_fields)))
+                progress.update(row, batch.global_returns, loop_s)
+        except KeyboardInterrupt:
+            # A second signal: the iteration in flight is abandoned (its half-made state is
+            # not saved); the last checkpoint stands and a resume continues from it.
+            print(f"interrupted: the run continues from iteration {saved_at} on --resume")
+            return "interrupted"
         finally:
-            bar.close()
+            progress.close()
         if saved_at != self.iteration:
             self._checkpoint(self.wall_time)
         return stop_reason
 
-    def _evaluate(self) -> dict[str, Any]:
-        """The final policy on fresh envs: complete episodes, global return (spec 5.8)."""
+    def _evaluate(self) -> dict[str, Any] | None:
+        """The final policy on fresh envs: complete episodes, global return (spec 5.8); None
+        when a signal interrupts it."""
         run = self.run_config
         mode = "deterministic" if run.eval_deterministic else "stochastic"
         seed = seed_for(run.seed, EVAL_SEED_KEY)
-        with run.make_env(min(run.eval_episodes, MAX_EVAL_ENVS)) as env:
-            return evaluate_all(
-                env,
-                lambda: self.learner.actor(mode),
-                run.eval_episodes,
-                seed,
-                run.eval_deterministic,
-            )
+        print(f"evaluating: {run.eval_episodes} episodes (Ctrl-C skips)", flush=True)
+        try:
+            with run.make_env(min(run.eval_episodes, MAX_EVAL_ENVS)) as env:
+                return evaluate_all(
+                    env,
+                    lambda: self.learner.actor(mode),
+                    run.eval_episodes,
+                    seed,
+                    run.eval_deterministic,
+                )
+        except KeyboardInterrupt:
+            return None
 
 
 def _eval_line(result: dict[str, Any], episodes: int) -> str:

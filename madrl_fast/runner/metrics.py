@@ -1,4 +1,4 @@
-"""``metrics.csv``, TensorBoard scalars and the console progress line of a run.
+"""``metrics.csv`` and the TensorBoard scalars of a run.
 
 A row has the runner's columns (:data:`RUN_METRIC_FIELDS`) followed by the learner's
 (``Learner.metric_fields``).
@@ -63,27 +63,3 @@ def log_scalars(writer: Any, row: dict[str, Any]) -> None:
     for key, value in row.items():
         if key != "iteration" and isinstance(value, int | float) and math.isfinite(value):
             writer.add_scalar(f"train/{key}", value, step)
-
-
-def progress_line(row: dict[str, Any], total: int, learner_fields: tuple[str, ...]) -> str:
-    """One console line: counters, rates, the episodes' team return, the learner's metrics."""
-    g = row["global_return"]
-    ret = "     n/a" if math.isnan(g) else f"{g:8.3f}"
-    rate, sample_rate = row["agent_steps_per_s"], row["sample_agent_steps_per_s"]
-    extra = " ".join(_short(k, row[k]) for k in learner_fields[:3] if k in row)
-    return (
-        f"iter {int(row['iteration']):5d}/{total} | {int(row['agent_steps']):>11,} agent-steps | "
-        f"{rate:9,.0f} agent-steps/s (sampling {sample_rate:10,.0f}) | "
-        f"global return {ret} ({row['episodes']} eps) | {extra}"
-    )
-
-
-def _short(key: str, value: Any) -> str:
-    return f"{key} {value:.4f}" if isinstance(value, float) else f"{key} {value}"
-
-
-def bar_postfix(row: dict[str, Any]) -> str:
-    g, r = row["global_return"], row["return"]
-    ret = "n/a" if math.isnan(g) else f"{g:.2f}"
-    train_ret = "n/a" if math.isnan(r) else f"{r:.2f}"
-    return f"{row['agent_steps_per_s']:,.0f} agent-steps/s, global {ret}, train {train_ret}"

@@ -60,6 +60,8 @@ class Batch:
     """``EpisodeStats.row()`` of the episodes that ended in the batch."""
     sample_seconds: float
     """Wall time of the collection (policy inference and env steps)."""
+    global_returns: list[float]
+    """The team return of each episode that ended in the batch, in the order they ended."""
 
     @property
     def agent_steps(self) -> int:

@@ -95,7 +95,8 @@ class LocalSource:
         t_index = episode_time_index(buffer.terminated, buffer.truncated, self._time_offset)
         self._time_offset = next_time_offset(t_index, buffer.terminated, buffer.truncated)
         self.batches += 1
-        return Batch(buffer, t_index, carry, hook.stats.row(), sample_s)
+        stats = hook.stats
+        return Batch(buffer, t_index, carry, stats.row(), sample_s, stats.global_returns)
 
     def state_dict(self) -> dict[str, Any]:
         # The batch number of the seeded reset the replay starts from; on a multiple of
