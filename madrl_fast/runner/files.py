@@ -60,9 +60,7 @@ def load_checkpoint(path: Path) -> dict[str, Any]:
         return torch.load(path, weights_only=True)
     except Exception as exc:  # torch raises several types for a truncated or foreign file
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
-        raise ValueError(
-            f"{path}: unreadable checkpoint ({type(exc).__name__}: {first})"
-        ) from exc
+        raise ValueError(f"{path}: unreadable checkpoint ({type(exc).__name__}: {first})") from exc
 
 
 def json_default(obj: Any) -> Any:

@@ -82,7 +82,8 @@ class Progress:
 
     def _line(self, row: dict[str, Any]) -> str:
         iteration = int(row["iteration"])
-        span = f"iter {iteration}" if self._first == iteration else f"iters {self._first}-{iteration}"
+        first = self._first
+        span = f"iter {iteration}" if first == iteration else f"iters {first}-{iteration}"
         n = len(self._returns)
         ret = f"{np.mean(self._returns):8.3f}" if n else "     n/a"
         total = "" if not math.isfinite(self.limit) else f"/{int(self.limit)}"
