@@ -2,7 +2,8 @@
 
 ``make(env_id, num_envs=..., seed=..., preset=..., **options)`` builds a vectorised env;
 ``pettingzoo_env(env_id, ...)`` wraps one env as a PettingZoo ``ParallelEnv``; ``tasks()`` lists
-the registered task ids (``madrl_fast.registry``).  Importing the package imports no kernel,
+the registered task ids (``madrl_fast.registry``); ``load_policy(run_dir)`` loads a trained
+policy.  Importing the package imports no kernel,
 MuJoCo or torch: each is loaded by the first call that needs it.
 """
 
@@ -25,6 +26,14 @@ def make(env_id: str, num_envs: int = 1, seed: int = 0, **kwargs: Any):
     return registry.env_class(env_id)(num_envs=num_envs, seed=seed, **kwargs)
 
 
+def load_policy(run_dir: Any, deterministic: bool | None = None):
+    """The trained policy of a run directory (``madrl_fast.trained.TrainedPolicy``):
+    ``policy.act(obs)`` maps a batch of observations to actions."""
+    from madrl_fast.trained import load_policy as load
+
+    return load(run_dir, deterministic)
+
+
 def pettingzoo_env(env_id: str, render_mode: str | None = None, **kwargs: Any):
     """A PettingZoo ``ParallelEnv`` over one env of ``env_id``."""
     from madrl_fast.envs.pettingzoo import ParallelAdapter
@@ -32,4 +41,4 @@ def pettingzoo_env(env_id: str, render_mode: str | None = None, **kwargs: Any):
     return ParallelAdapter(env_id, render_mode=render_mode, **kwargs)
 
 
-__all__ = ["__version__", "make", "pettingzoo_env", "tasks"]
+__all__ = ["__version__", "load_policy", "make", "pettingzoo_env", "tasks"]

@@ -35,5 +35,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return result
 
 
+def cli() -> None:
+    """Console-script entry point (``main`` returns its result; a script's exit status must
+    not be that)."""
+    main()
+
+
 if __name__ == "__main__":
     main()

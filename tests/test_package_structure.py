@@ -108,3 +108,18 @@ def test_modules_without_learners_import_neither_torch_nor_mujoco(module):
     done = _run(f"import sys, {module}; print(sorted({{'torch', 'mujoco'}} & set(sys.modules)))")
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+def test_console_scripts_resolve_to_functions_that_return_nothing():
+    import inspect
+    import tomllib
+
+    from madrl_fast import registry
+
+    scripts = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text())["project"]["scripts"]
+    assert {"madrl-train", "madrl-evaluate", "madrl-watch", "madrl-bench"} <= set(scripts)
+    for name, target in scripts.items():
+        function = registry.load(target)
+        # sys.exit(function()) is the script: a returned dict would become exit status 1.
+        annotation = inspect.signature(function).return_annotation
+        assert annotation in (None, "None"), (name, annotation)

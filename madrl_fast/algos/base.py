@@ -113,6 +113,8 @@ class Learner(Protocol):
     config_class: ClassVar[type[LearnerConfig]]
     metric_fields: ClassVar[tuple[str, ...]]
     """The columns its ``update`` rows add to ``metrics.csv``, in order."""
+    spec: EnvSpec
+    """The task it was built for."""
 
     def __init__(self, config: LearnerConfig, spec: EnvSpec, seed: int) -> None: ...
 

@@ -46,3 +46,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     path.write_text(json.dumps(result, indent=2) + "\n")
     print(f"wrote {path}")
     return result
+
+
+def cli() -> None:
+    """Console-script entry point (``main`` returns its result; a script's exit status must
+    not be that)."""
+    main()
