@@ -112,6 +112,7 @@ def test_modules_without_learners_import_neither_torch_nor_mujoco(module):
 
 def test_console_scripts_resolve_to_functions_that_return_nothing():
     import inspect
+
     import tomllib
 
     from madrl_fast import registry

@@ -9,7 +9,7 @@ import pytest
 
 import madrl_fast as mf
 from madrl_fast import watch
-from tests.test_train import TINY_ENV, run_quiet, tiny_config
+from tests.test_train import TINY_ENV, tiny_config
 
 TINY_ARGS = [f"--env-option={k}={v}" for k, v in TINY_ENV.items()]
 

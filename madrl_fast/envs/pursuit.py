@@ -40,7 +40,8 @@ Quirks and how they are handled (spec section 7):
   ``truncation_overrides_termination`` (pettingzoo preset on);
 * REF tag-before-move and capture-after-evader-move timing: ``step_order="ref"``;
 * MNT spawn rule: ``spawn_rule="non_adjacent"``; REF id feature: ``include_id``;
-* REF heuristic window centre of R/2: ``heuristics.pursuit.PursuitHeuristic(ref_centre_quirk=True)``;
+* REF heuristic window centre of R/2:
+  ``heuristics.pursuit.PursuitHeuristic(ref_centre_quirk=True)``;
 * not reproduced: REF's unseeded randomness (every draw here comes from the env's seeded RNG),
   REF's observation-space objects changing shape after reset, and the REF-only curriculum hooks
   and ``random_opponents``.
