@@ -510,7 +510,7 @@ class WaterworldWorld : public BatchWorld {
   }
 
  private:
-  // The physics of one step (spec 2.2); writes the observation rows and reports the catches.
+  // The physics of one step (steps 1-10); writes the observation rows and reports the catches.
   void Advance(const float* actions, float* rows, WaterworldOutcome* caught) {
     MovePursuers(actions);
     for (Group* g : {&pursuers_, &food_, &poison_}) BounceOffObstacle(g);
