@@ -44,13 +44,20 @@ def run_policy(env: Any, policy: Any, episodes: int, seed: int) -> tuple[float, 
     return result["mean_return"], result["stderr"], rate
 
 
-def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m madrl_fast.demo", description=__doc__.splitlines()[0]
+    )
     parser.add_argument("task", nargs="?", default="pursuit", choices=mf.tasks())
     parser.add_argument("--preset", default=None, help="default: the task's first preset")
     parser.add_argument("--num-envs", type=int, default=64)
     parser.add_argument("--episodes", type=int, default=64)
     parser.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = build_parser()
     args = parser.parse_args(argv)
     if args.episodes < 2:
         parser.error("--episodes must be >= 2 (the standard error needs two)")

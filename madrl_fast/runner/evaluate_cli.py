@@ -12,8 +12,7 @@ from madrl_fast.runner.loop import load_run
 from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
 
 
-def main(argv: list[str] | None = None) -> dict[str, Any]:
-    """CLI entry point; returns the result written to the JSON file."""
+def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="python -m madrl_fast.evaluate",
         description="Evaluate a training run's checkpoint against the heuristic and random.",
@@ -23,6 +22,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--seed", type=int, default=None, help="default: derived from the run's")
     parser.add_argument("--deterministic", action=argparse.BooleanOptionalAction, default=None)
     parser.add_argument("--json", default=None, help="default: RUN_DIR/eval_cli.json")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """CLI entry point; returns the result written to the JSON file."""
+    parser = build_parser()
     args = parser.parse_args(argv)
 
     try:
