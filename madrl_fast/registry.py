@@ -172,6 +172,7 @@ register(
         test_configs=(
             dict(preset="paper", x_size=8, y_size=8, n_pursuers=3, n_evaders=4, max_cycles=12),
             dict(preset="pettingzoo", x_size=8, y_size=8, n_pursuers=2, n_evaders=3, max_cycles=9),
+            dict(preset="paper", n_pursuers=4, n_evaders=6, max_cycles=20),  # the 16x16 map
         ),
     )
 )
@@ -202,6 +203,15 @@ register(
         native_kernel="waterworld",
         test_configs=(
             dict(preset="paper", n_pursuers=3, n_evaders=3, n_poison=3, n_coop=2, max_cycles=12),
+            dict(
+                preset="paper",
+                n_pursuers=5,
+                n_evaders=2,
+                n_poison=2,
+                n_sensors=12,
+                speed_features=False,
+                max_cycles=10,
+            ),
         ),
     )
 )
