@@ -1,4 +1,8 @@
-"""Env contract (DESIGN section 4) and behaviour checks of the vectorised Multi-Ant env."""
+"""Behaviour of the Multi-Ant env: one observation length and one team reward for any leg
+count, noise, observations and rewards against plain MuJoCo, termination, rendering and
+Multi-Ant-only errors.  The contract every task shares (spaces, views, seeding, autoreset,
+statistics, generic errors, close) is in ``test_env_contract.py`` and
+``test_pettingzoo_contract.py``."""
 
 from __future__ import annotations
 
@@ -10,87 +14,33 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
-from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.mujoco_gl import mujoco  # (not `import mujoco`: MUJOCO_GL first)
 from madrl_fast.envs.multiant import MultiAntState
 from madrl_fast.envs.multiant_model import compile_ant
-from tests.env_helpers import random_actions, rollout, traces_equal
 
 NOISELESS = dict(pos_noise=0.0, vel_noise=0.0, force_noise=0.0)
 
 
-# ------------------------------------------------------------------------ the contract ---
+# ------------------------------------------------------------- layout and team reward ---
 
 
 @pytest.mark.parametrize("n_legs", [3, 4, 7, 10])
-def test_shapes_dtypes_and_spaces(n_legs: int) -> None:
-    with mf.make("multiant", num_envs=3, n_legs=n_legs) as env:
-        assert env.num_envs == 3 and env.num_agents == n_legs
+def test_one_observation_length_and_one_team_reward_for_any_leg_count(n_legs: int) -> None:
+    with mf.make("multiant", num_envs=3, n_legs=n_legs, max_cycles=3) as env:
+        assert env.num_agents == n_legs  # the legs are the agents
         assert env.single_observation_space.shape == (41,)
-        assert env.single_observation_space.dtype == np.float32
         space = env.single_action_space
-        assert space.shape == (2,) and space.dtype == np.float32
-        assert (space.low == -1).all() and (space.high == 1).all()
-        assert env.metadata["autoreset_mode"].value == "SameStep"
+        assert space.shape == (2,) and (space.low == -1).all() and (space.high == 1).all()
         obs, info = env.reset(seed=1)
-        assert obs.shape == (3, n_legs, 41) and obs.dtype == np.float32 and info == {}
-        obs, rew, term, trunc, info = env.step(np.zeros((3, n_legs, 2)))
-        assert obs.shape == (3, n_legs, 41) and obs.dtype == np.float32
-        assert np.isfinite(obs).all()
-        assert rew.shape == (3, n_legs) and rew.dtype == np.float32
-        assert (rew == rew[:, :1]).all()  # one team reward for every leg
-        assert term.shape == trunc.shape == (3,) and term.dtype == trunc.dtype == bool
-        assert info["final_obs"].shape == obs.shape
-        assert set(info["episode"]) == {"return", "local_return", "global_return", "length"}
-        assert info["_episode"].shape == info["_final_obs"].shape == (3,)
-        for row in obs.reshape(-1, 41):
-            assert env.single_observation_space.contains(row)
-
-
-def test_buffers_are_reused_views() -> None:
-    with mf.make("multiant", num_envs=2) as env:
-        obs0, _ = env.reset(seed=0)
-        obs1, rew1, term1, _, info1 = env.step(np.zeros((2, 4, 2)))
-        obs2, rew2, term2, _, info2 = env.step(np.ones((2, 4, 2)))
-        assert np.shares_memory(obs0, obs1) and np.shares_memory(obs1, obs2)
-        assert np.shares_memory(rew1, rew2) and np.shares_memory(term1, term2)
-        assert np.shares_memory(info1["final_obs"], info2["final_obs"])
-
-
-def test_determinism_seed_threads_and_batch_independence() -> None:
-    def make(**kw):
-        return mf.make("multiant", n_legs=5, **kw)
-
-    with make(num_envs=4) as a, make(num_envs=4) as b, make(num_envs=4, num_threads=2) as c:
-        ta, tb, tc = rollout(a, 30, seed=5), rollout(b, 30, seed=5), rollout(c, 30, seed=5)
-        assert traces_equal(ta, tb) and traces_equal(ta, tc)
-        assert not traces_equal(ta, rollout(b, 30, seed=6))
-        assert not np.array_equal(ta[0][0], ta[0][1])  # envs of one handle differ
-    # Env e's stream depends only on (seed, e), not on how many envs share the batch.
-    with make(num_envs=2) as two, make(num_envs=5, num_threads=3) as five:
-        two.reset(seed=9)
-        five.reset(seed=9)
-        rng = np.random.default_rng(0)
-        for _ in range(30):
-            acts = rng.uniform(-1, 1, (5, 5, 2)).astype(np.float32)
-            o2, r2, *_ = two.step(acts[:2])
-            o5, r5, *_ = five.step(acts)
-            assert np.array_equal(o2[1], o5[1]) and np.array_equal(r2[1], r5[1])
-        s2, s5 = two.get_state(1), five.get_state(1)
-        assert np.array_equal(s2.qpos, s5.qpos) and np.array_equal(s2.qvel, s5.qvel)
-
-
-def test_construction_seed_and_reset_without_seed_continue_the_stream() -> None:
-    with mf.make("multiant", seed=4) as a, mf.make("multiant", seed=4) as b:
-        with mf.make("multiant", seed=3) as c:
-            assert np.array_equal(a.get_state(0).qpos, b.get_state(0).qpos)
-            assert not np.array_equal(a.get_state(0).qpos, c.get_state(0).qpos)
-        first = a.reset(seed=3)[0].copy()
-        again = a.reset()[0].copy()
-        assert not np.array_equal(first, again)
-        b.reset(seed=3)
-        assert np.array_equal(b.reset()[0], again)
-        assert np.array_equal(a.reset(seed=3)[0], first)
+        assert obs.shape == (3, n_legs, 41)
+        for _ in range(3):
+            obs, rew, term, trunc, info = env.step(np.zeros((3, n_legs, 2)))
+            assert (rew == rew[:, :1]).all()  # one team reward for every leg
+        assert trunc.all()
+        ep = info["episode"]
+        assert set(ep) == {"return", "local_return", "global_return", "length"}
+        np.testing.assert_array_equal(ep["return"], ep["local_return"])
+        np.testing.assert_array_equal(ep["global_return"], ep["return"][:, 0])
 
 
 def test_reset_noise() -> None:
@@ -192,7 +142,7 @@ def test_clip_actions_option() -> None:
     assert not np.array_equal(q_big, q_one) and r_big < r_one - 40  # 0.5 * 8 * (25 - 1)
 
 
-# ------------------------------------------------------ termination, truncation, stats ---
+# ------------------------------------------------------------------------ termination ---
 
 
 def test_termination_on_height_and_same_step_autoreset() -> None:
@@ -232,41 +182,7 @@ def test_termination_when_mujoco_resets_an_unstable_simulation(monkeypatch, tmp_
         assert term.tolist() == [False, True] and not trunc.any()
 
 
-def test_truncation_and_episode_statistics() -> None:
-    with mf.make("multiant", num_envs=3, max_cycles=7) as env:
-        env.reset(seed=1)
-        rng = np.random.default_rng(1)
-        total = np.zeros((3, 4))
-        for t in range(7):
-            obs, rew, term, trunc, info = env.step(0.3 * random_actions(env, rng))
-            total += rew
-            assert not term.any()
-            assert trunc.all() == (t == 6) and trunc.any() == (t == 6)
-        ep = info["episode"]
-        assert (ep["length"] == 7).all()
-        np.testing.assert_allclose(ep["return"], total, rtol=1e-5)
-        np.testing.assert_array_equal(ep["return"], ep["local_return"])
-        np.testing.assert_array_equal(ep["global_return"], ep["return"][:, 0])
-        assert all(env.get_state(e).step == 0 for e in range(3))
-        _, _, _, trunc, _ = env.step(np.zeros((3, 4, 2)))
-        assert not trunc.any()
-
-
 # -------------------------------------------------------------------------- bad inputs ---
-
-
-def test_bad_actions_are_rejected() -> None:
-    with mf.make("multiant", num_envs=2) as env:
-        env.reset(seed=0)
-        with pytest.raises(ValueError, match=r"actions must have shape \(2, 4, 2\)"):
-            env.step(np.zeros((2, 4)))
-        with pytest.raises(ValueError, match="finite"):
-            env.step(np.full((2, 4, 2), np.nan))
-        with pytest.raises(ValueError, match="finite"):
-            env.step(np.full((2, 4, 2), 1e300))  # overflows float32
-        with pytest.raises(TypeError, match="real"):
-            env.step(np.full((2, 4, 2), "a"))
-        env.step(np.zeros((2, 4, 2), np.int64))  # integers are fine
 
 
 @pytest.mark.parametrize(
@@ -274,19 +190,9 @@ def test_bad_actions_are_rejected() -> None:
     [
         (dict(n_legs=2), ValueError, "n_legs"),
         (dict(n_legs=65), ValueError, "n_legs"),
-        (dict(n_legs=4.0), TypeError, "n_legs"),
-        (dict(n_legs=True), TypeError, "n_legs"),
         (dict(frame_skip=0), ValueError, "frame_skip"),
-        (dict(max_cycles=0), ValueError, "max_cycles"),
         (dict(pos_noise=-1.0), ValueError, "pos_noise"),
-        (dict(ctrl_cost=float("nan")), ValueError, "ctrl_cost"),
         (dict(healthy_z_min=0.5, healthy_z_max=0.4), ValueError, "healthy_z_max"),
-        (dict(clip_actions=1), TypeError, "clip_actions"),
-        (dict(colour="red"), TypeError, "unknown multiant option"),
-        (dict(preset="pettingzoo"), ValueError, "preset"),
-        (dict(num_envs=0), ValueError, "num_envs"),
-        (dict(num_threads=0), ValueError, "num_threads"),
-        (dict(seed=-1), ValueError, "seed"),
     ],
 )
 def test_bad_configs_are_rejected(kwargs: dict, error: type, match: str) -> None:
@@ -294,23 +200,13 @@ def test_bad_configs_are_rejected(kwargs: dict, error: type, match: str) -> None
         mf.make("multiant", **kwargs)
 
 
-def test_bad_state_and_index_and_close() -> None:
-    env = mf.make("multiant", num_envs=2)
-    s = env.get_state(0)
-    with pytest.raises(ValueError, match="qpos must have shape"):
-        env.set_state(0, MultiAntState(s.qpos[:-1], s.qvel))
-    with pytest.raises(ValueError, match="finite"):
-        env.set_state(0, MultiAntState(s.qpos, s.qvel * np.nan))
-    with pytest.raises(IndexError, match="index"):
-        env.get_state(2)
-    with pytest.raises(ValueError, match="seed"):
-        env.reset(seed=-3)
-    env.close()
-    env.close()
-    with pytest.raises(ClosedEnvError):
-        env.step(np.zeros((2, 4, 2)))
-    with pytest.raises(ClosedEnvError):
-        env.reset()
+def test_bad_state_is_rejected() -> None:
+    with mf.make("multiant", num_envs=2) as env:
+        s = env.get_state(0)
+        with pytest.raises(ValueError, match="qpos must have shape"):
+            env.set_state(0, MultiAntState(s.qpos[:-1], s.qvel))
+        with pytest.raises(ValueError, match="finite"):
+            env.set_state(0, MultiAntState(s.qpos, s.qvel * np.nan))
 
 
 # --------------------------------------------------------------------------- rendering ---
@@ -330,8 +226,6 @@ def test_render_frames_show_the_ant() -> None:
         s.qpos[3:7] = [0.0, 1.0, 0.0, 0.0]  # upside down: another picture
         env.set_state(1, s)
         assert not np.array_equal(env.render(1), frame)
-        with pytest.raises(IndexError, match="index"):
-            env.render(2)
 
 
 def test_render_without_an_opengl_backend_is_a_clear_error(tmp_path) -> None:

@@ -1,8 +1,9 @@
-"""Env contract (DESIGN section 4) and physical checks of the vectorised Multi-Walker env."""
+"""Behaviour of the Multi-Walker env: observation layout, terrain, physics, falls and their
+penalties, the REF/MNT quirk flags, profiling, the kernel's own refusals and Multi-Walker-only
+errors.  The contract every task shares (spaces, views, seeding, autoreset, statistics, generic
+errors, close) is in ``test_env_contract.py`` and ``test_pettingzoo_contract.py``."""
 
 from __future__ import annotations
-
-import dataclasses
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import madrl_fast as mf
 from madrl_fast._native import ffi, lib
 from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.multiwalker import MultiwalkerConfig, to_struct
-from tests.env_helpers import rollout, traces_equal, zeros
+from tests.env_helpers import zeros
 
 PRESETS = ("paper", "pettingzoo")
 HIP0, KNEE0, CONTACT0, HIP1, KNEE1, CONTACT1 = 4, 6, 8, 9, 11, 13
@@ -32,14 +33,7 @@ def run_until_done(env, policy, limit: int = 1000):
     raise AssertionError("the episode did not end")
 
 
-# ------------------------------------------------------------------------ the contract ---
-
-
-def test_python_config_mirrors_c_struct_field_for_field() -> None:
-    c_fields = [name for name, _ in ffi.typeof("MadrlMultiwalkerConfig").fields]
-    py_fields = [f.name for f in dataclasses.fields(MultiwalkerConfig)]
-    assert c_fields[:3] == ["num_envs", "num_threads", "seed"]
-    assert c_fields[3:] == py_fields
+# ------------------------------------------------------------------ layout and terrain ---
 
 
 @pytest.mark.parametrize(
@@ -53,19 +47,27 @@ def test_python_config_mirrors_c_struct_field_for_field() -> None:
         ("paper", dict(n_walkers=12), 12, 32),
     ],
 )
-def test_shapes_dtypes_and_spaces(preset: str, options: dict, n: int, obs_dim: int) -> None:
+def test_observation_length_id_columns_and_fall_counters(
+    preset: str, options: dict, n: int, obs_dim: int
+) -> None:
     with mf.make("multiwalker", num_envs=3, preset=preset, **options) as env:
         assert env.num_agents == n and env.config.obs_dim == obs_dim
         assert env.single_observation_space.shape == (obs_dim,)
         assert env.single_action_space.shape == (4,)
         assert (env.single_action_space.low == -1).all()
         obs, info = env.reset(seed=0)
-        assert obs.shape == (3, n, obs_dim) and obs.dtype == np.float32 and info == {}
+        assert obs.shape == (3, n, obs_dim)
         obs, rew, term, trunc, info = env.step(zeros(env))
-        assert rew.shape == (3, n) and rew.dtype == np.float32
-        assert term.shape == trunc.shape == (3,) and term.dtype == bool
-        assert info["final_obs"].shape == obs.shape and info["falls"].shape == (3,)
-        assert env.single_observation_space.contains(obs[0, 0])
+        assert info["falls"].shape == (3,)
+        assert set(info["episode"]) == {
+            "return",
+            "local_return",
+            "global_return",
+            "length",
+            "falls",
+            "dropped",
+            "finished",
+        }
         if env.config.include_id and not env.config.one_hot:
             np.testing.assert_array_equal(
                 obs[:, :, 31], np.tile(np.float32(np.arange(n) / n), (3, 1))
@@ -87,66 +89,10 @@ def test_terrain_length_defaults() -> None:
         assert np.ptp(terrain[:, 1]) > 0.1
 
 
-def test_buffers_are_reused_views() -> None:
-    with mf.make("multiwalker", num_envs=2) as env:
-        obs, _ = env.reset(seed=0)
-        obs2, rew, term, trunc, info = env.step(zeros(env))
-        assert obs2 is obs  # same buffer, written in place
-        _, rew2, *_ = env.step(zeros(env))
-        assert rew2 is rew
+# -------------------------------------------------------------- episode ends and returns ---
 
 
-@pytest.mark.parametrize("preset", PRESETS)
-def test_determinism_seed_threads_and_batch_independence(preset: str) -> None:
-    def make(**kw):
-        return mf.make("multiwalker", preset=preset, **kw)
-
-    with make(num_envs=3) as a, make(num_envs=3) as b, make(num_envs=3, num_threads=2) as c:
-        ta, tb, tc = rollout(a, 120, seed=5), rollout(b, 120, seed=5), rollout(c, 120, seed=5)
-        assert traces_equal(ta, tb) and traces_equal(ta, tc)
-        assert not traces_equal(ta, rollout(b, 120, seed=6))
-        assert not np.array_equal(ta[0][0], ta[0][1])  # envs of one handle differ
-        # A re-seeded reset replays the episode whatever came before (the world is rebuilt).
-        assert traces_equal(ta, rollout(a, 120, seed=5))
-    with make(num_envs=2) as two, make(num_envs=4, num_threads=3) as four:
-        two.reset(seed=9)
-        four.reset(seed=9)
-        rng = np.random.default_rng(0)
-        n = two.num_agents
-        for _ in range(150):
-            acts = rng.uniform(-1, 1, (4, n, 4)).astype(np.float32)
-            o2, r2, *_ = two.step(acts[:2])
-            o4, r4, *_ = four.step(acts)
-            assert np.array_equal(o2[1], o4[1]) and np.array_equal(r2[1], r4[1])
-
-
-def test_reset_without_seed_continues_the_stream() -> None:
-    with mf.make("multiwalker", seed=4) as a, mf.make("multiwalker", seed=4) as b:
-        first = a.reset()[0].copy()
-        np.testing.assert_array_equal(b.reset()[0], first)
-        assert not np.array_equal(a.reset()[0], first)  # another terrain and push
-
-
-# --------------------------------------------------------------- autoreset and statistics ---
-
-
-def test_same_step_autoreset_final_obs_and_truncation() -> None:
-    kw = dict(num_envs=2, preset="paper")
-    with (
-        mf.make("multiwalker", max_cycles=5, **kw) as env,
-        mf.make("multiwalker", max_cycles=50, **kw) as longer,
-    ):
-        env.reset(seed=2)
-        longer.reset(seed=2)
-        for t in range(5):
-            obs, rew, term, trunc, info = env.step(zeros(env))
-            obs_l, rew_l, *_ = longer.step(zeros(env))
-            np.testing.assert_array_equal(rew, rew_l)
-            assert not term.any() and trunc.all() == (t == 4)
-        np.testing.assert_array_equal(info["final_obs"], obs_l)
-        assert not np.array_equal(obs, obs_l)
-        assert (info["episode"]["length"] == 5).all()
-        assert all(env.get_state(e).step == 0 for e in range(2))
+def test_max_cycles_terminates_quirk() -> None:
     with mf.make("multiwalker", max_cycles=5, max_cycles_terminates=True) as quirk:
         quirk.reset(seed=0)
         for _ in range(5):
@@ -155,29 +101,18 @@ def test_same_step_autoreset_final_obs_and_truncation() -> None:
 
 
 @pytest.mark.parametrize("local_ratio", [1.0, 0.0, 0.3])
-def test_episode_statistics_and_reward_mixing(local_ratio: float) -> None:
+def test_team_return_is_the_mean_and_every_episode_end_has_a_cause(local_ratio: float) -> None:
     with mf.make("multiwalker", num_envs=4, n_walkers=3, local_ratio=local_ratio) as env:
         env.reset(seed=1)
         rng = np.random.default_rng(2)
-        mixed = np.zeros((4, 3))
         ended = np.zeros(4, bool)
         for _ in range(500):
             _, rew, term, trunc, info = env.step(rng.uniform(-1, 1, (4, 3, 4)))
-            mixed[~ended] += rew[~ended]
-            if local_ratio == 0:
-                assert (rew == rew[:, :1]).all()
             done = info["_episode"] & ~ended
             ep = info["episode"]
             for e in np.flatnonzero(done):
-                np.testing.assert_allclose(ep["return"][e], mixed[e], rtol=1e-4, atol=1e-3)
                 local = ep["local_return"][e].astype(np.float64)
                 np.testing.assert_allclose(ep["global_return"][e], local.mean(), rtol=1e-4)
-                np.testing.assert_allclose(
-                    ep["return"][e],
-                    local_ratio * local + (1 - local_ratio) * local.mean(),
-                    rtol=1e-4,
-                    atol=1e-3,
-                )
                 assert ep["falls"][e] >= 1 or ep["dropped"][e] or ep["finished"][e] or trunc[e]
             ended |= done
             if ended.all():
@@ -351,6 +286,8 @@ def test_profile_timers() -> None:
     with mf.make("multiwalker") as plain:
         with pytest.raises(RuntimeError, match="profile=True"):
             plain.profile()
+    with pytest.raises(ClosedEnvError, match="closed"):
+        plain.profile()
 
 
 def test_render_frame() -> None:
@@ -373,22 +310,12 @@ def test_render_frame() -> None:
     [
         (dict(n_walkers=1), ValueError, "n_walkers"),
         (dict(n_walkers=65), ValueError, "n_walkers"),
-        (dict(n_walkers=2.0), TypeError, "n_walkers"),
         (dict(terrain_length=30), ValueError, "terrain_length"),
         (dict(terrain_length=-1), ValueError, "terrain_length"),
-        (dict(max_cycles=0), ValueError, "max_cycles"),
         (dict(position_noise=-1.0), ValueError, "position_noise"),
-        (dict(angle_noise=float("nan")), ValueError, "angle_noise"),
-        (dict(fall_reward=float("inf")), ValueError, "fall_reward"),
         (dict(local_ratio=1.5), ValueError, "local_ratio"),
-        (dict(remove_on_fall=1), TypeError, "remove_on_fall must be a bool"),
         (dict(one_hot=True, include_id=False), ValueError, "one_hot"),
         (dict(one_hot=True, n_walkers=41), ValueError, "one_hot"),
-        (dict(colour="red"), TypeError, "unknown multiwalker option"),
-        (dict(preset="maintained"), ValueError, "preset"),
-        (dict(num_envs=0), ValueError, "num_envs"),
-        (dict(num_threads=0), ValueError, "num_threads"),
-        (dict(seed=-1), ValueError, "seed"),
     ],
 )
 def test_invalid_config(options: dict, error: type, match: str) -> None:
@@ -425,32 +352,6 @@ def test_kernel_refuses_bad_config_and_null_pointers() -> None:
         assert lib.madrl_multiwalker_dims(env._handle, dims_ok) == lib.MADRL_OK
         assert (dims_ok.n_agents, dims_ok.obs_dim, dims_ok.act_dim) == (2, 32, 4)
         assert (dims_ok.n_lidar, dims_ok.terrain_length) == (10, 50)
-
-
-@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
-def test_invalid_actions_and_use_after_close() -> None:
-    env = mf.make("multiwalker", num_envs=2)
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, 2), np.float32))
-    with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, 2, 2), np.float32))
-    with pytest.raises(TypeError, match="real"):
-        env.step(np.zeros((2, 2, 4), np.complex64))
-    for bad in (np.nan, np.inf, 1e300):
-        acts = np.zeros((2, 2, 4))
-        acts[1, 1, 3] = bad
-        with pytest.raises(ValueError, match="finite"):
-            env.step(acts)
-    for call in (env.render, env.get_state):
-        with pytest.raises(IndexError, match="index"):
-            call(2)
-    env.step(np.zeros((2, 2, 4), np.int64))  # integers are real; still usable after rejections
-    env.close()
-    env.close()
-    for call in (lambda: env.step(zeros(env)), env.reset, env.render, env.get_state, env.profile):
-        with pytest.raises(ClosedEnvError, match="closed"):
-            call()
 
 
 def test_out_of_box_actions_act_like_the_bound() -> None:

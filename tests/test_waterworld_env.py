@@ -1,4 +1,7 @@
-"""Env contract (DESIGN section 4) and behaviour checks of the vectorised Waterworld env."""
+"""Behaviour of the Waterworld env: observation layout, presets, physics, sensing, rewards,
+state access and Waterworld-only errors.  The contract every task shares (spaces, views,
+seeding, autoreset, statistics, generic errors, close) is in ``test_env_contract.py`` and
+``test_pettingzoo_contract.py``."""
 
 from __future__ import annotations
 
@@ -8,9 +11,8 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
-from madrl_fast.envs.base import ClosedEnvError
 from madrl_fast.envs.waterworld import WaterworldState
-from tests.env_helpers import rollout, traces_equal, zeros
+from tests.env_helpers import states_equal, zeros
 
 SMALL = dict(n_pursuers=4, n_evaders=3, n_poison=3)
 K = 30  # n_sensors of the paper preset
@@ -22,14 +24,6 @@ R = 0.015  # pursuer radius; food 2R, poison 0.75R
 def f32(value: float) -> float:
     """A config value as the kernel sees it (the C config struct holds float32)."""
     return float(np.float32(value))
-
-
-def states_equal(a: WaterworldState, b: WaterworldState) -> bool:
-    return a.step == b.step and all(
-        np.array_equal(getattr(a, f.name), getattr(b, f.name))
-        for f in dataclasses.fields(WaterworldState)
-        if f.name != "step"
-    )
 
 
 def world(obstacle, pursuers, food=(), poison=(), pursuer_vel=None, food_vel=None, step=0):
@@ -51,7 +45,7 @@ def world(obstacle, pursuers, food=(), poison=(), pursuer_vel=None, food_vel=Non
     )
 
 
-# ------------------------------------------------------------------------ the contract ---
+# ------------------------------------------------------------------ layout and presets ---
 
 
 @pytest.mark.parametrize(
@@ -63,21 +57,15 @@ def world(obstacle, pursuers, food=(), poison=(), pursuer_vel=None, food_vel=Non
         (dict(include_id=False, n_sensors=12), 7 * 12 + 2),
     ],
 )
-def test_shapes_dtypes_and_spaces(options: dict, obs_dim: int) -> None:
+def test_observation_length_per_option_and_event_counters(options: dict, obs_dim: int) -> None:
     with mf.make("waterworld", num_envs=3, **SMALL, **options) as env:
         obs, info = env.reset(seed=1)
-        assert env.num_envs == 3 and env.num_agents == 4
+        assert env.num_agents == 4  # the pursuers
         assert env.single_observation_space.shape == (obs_dim,)
-        assert env.single_observation_space.dtype == np.float32
-        assert obs.shape == (3, 4, obs_dim) and obs.dtype == np.float32
+        assert obs.shape == (3, 4, obs_dim)
         space = env.single_action_space
-        assert space.shape == (2,) and space.dtype == np.float32
-        assert (space.low == -1).all() and (space.high == 1).all()
+        assert space.shape == (2,) and (space.low == -1).all() and (space.high == 1).all()
         obs, rew, term, trunc, info = env.step(zeros(env))
-        assert obs.shape == (3, 4, obs_dim) and obs.dtype == np.float32
-        assert rew.shape == (3, 4) and rew.dtype == np.float32
-        assert term.shape == trunc.shape == (3,) and term.dtype == trunc.dtype == bool
-        assert info["final_obs"].shape == obs.shape
         assert info["food_caught"].shape == info["poison_caught"].shape == (3,)
         assert set(info["episode"]) == {
             "return",
@@ -89,7 +77,6 @@ def test_shapes_dtypes_and_spaces(options: dict, obs_dim: int) -> None:
         }
         for row in obs.reshape(-1, obs_dim):
             assert env.single_observation_space.contains(row)
-        assert env.metadata["autoreset_mode"].value == "SameStep"
 
 
 def test_default_paper_preset() -> None:
@@ -99,59 +86,13 @@ def test_default_paper_preset() -> None:
         assert (cfg.food_reward, cfg.poison_reward, cfg.encounter_reward) == (10.0, -1.0, 0.01)
         assert env.single_observation_space.shape == (213,)
         assert env.reset(seed=0)[0].shape == (1, 8, 213)
+        assert env.metadata["render_fps"] == 15
 
 
 def test_observations_stay_in_space_with_many_pursuers() -> None:
     with mf.make("waterworld", n_pursuers=12, n_evaders=2, n_poison=2) as env:
         obs, _ = env.reset(seed=0)
         assert all(env.single_observation_space.contains(row) for row in obs[0])
-
-
-def test_buffers_are_reused_views() -> None:
-    with mf.make("waterworld", num_envs=2, **SMALL) as env:
-        obs0, _ = env.reset(seed=0)
-        obs1, rew1, term1, _, info1 = env.step(zeros(env))
-        obs2, rew2, term2, _, info2 = env.step(np.ones((2, 4, 2), np.float32))
-        assert np.shares_memory(obs0, obs1) and np.shares_memory(obs1, obs2)
-        assert np.shares_memory(rew1, rew2) and np.shares_memory(term1, term2)
-        assert np.shares_memory(info1["final_obs"], info2["final_obs"])
-        assert np.shares_memory(info1["episode"]["return"], info2["episode"]["return"])
-
-
-def test_determinism_seed_threads_and_batch_independence() -> None:
-    def make(**kw):
-        return mf.make("waterworld", **SMALL, **kw)
-
-    with make(num_envs=4) as a, make(num_envs=4) as b, make(num_envs=4, num_threads=2) as c:
-        ta, tb, tc = rollout(a, 150, seed=5), rollout(b, 150, seed=5), rollout(c, 150, seed=5)
-        assert traces_equal(ta, tb) and traces_equal(ta, tc)
-        assert not traces_equal(ta, rollout(b, 150, seed=6))
-        assert not np.array_equal(ta[0][0], ta[0][1])  # envs of one handle differ
-    # Env e's stream depends only on (seed, e), not on how many envs share the handle.
-    with make(num_envs=3) as three, make(num_envs=5, num_threads=3) as five:
-        three.reset(seed=9)
-        five.reset(seed=9)
-        rng = np.random.default_rng(0)
-        for _ in range(120):
-            acts = rng.uniform(-1, 1, (5, 4, 2)).astype(np.float32)
-            o3, r3, *_ = three.step(acts[:3])
-            o5, r5, *_ = five.step(acts)
-            assert np.array_equal(o3[2], o5[2]) and np.array_equal(r3[2], r5[2])
-        assert states_equal(three.get_state(2), five.get_state(2))
-
-
-def test_construction_seed_and_reset_without_seed_continue_the_stream() -> None:
-    with mf.make("waterworld", num_envs=2, seed=4, **SMALL) as a:
-        with mf.make("waterworld", num_envs=2, seed=4, **SMALL) as b:
-            with mf.make("waterworld", num_envs=2, seed=3, **SMALL) as c:
-                assert states_equal(a.get_state(1), b.get_state(1))
-                assert not states_equal(a.get_state(1), c.get_state(1))
-                first = a.reset(seed=3)[0].copy()
-                again = a.reset()[0].copy()
-                assert not np.array_equal(first, again)
-                b.reset(seed=3)
-                assert np.array_equal(b.reset()[0], again)  # the stream is deterministic
-                assert np.array_equal(a.reset(seed=3)[0], first)
 
 
 def test_reset_advances_one_step() -> None:
@@ -172,41 +113,13 @@ def test_reset_advances_one_step() -> None:
         assert (obs[0, :, TOUCH_FOOD] == 0).all() and (obs[0, :, TOUCH_POISON] == 0).all()
 
 
-# --------------------------------------------------------------- autoreset and statistics ---
-
-
-def test_same_step_autoreset_and_final_obs() -> None:
-    kw = dict(num_envs=3, **SMALL)
-    with (
-        mf.make("waterworld", max_cycles=6, **kw) as env,
-        mf.make("waterworld", max_cycles=50, **kw) as longer,
-    ):
-        env.reset(seed=2)
-        longer.reset(seed=2)
-        rng = np.random.default_rng(1)
-        for episode in range(2):
-            for t in range(6):
-                acts = rng.uniform(-1, 1, (3, 4, 2))
-                obs, rew, term, trunc, info = env.step(acts)
-                obs_l, rew_l, *_ = longer.step(acts)
-                assert not term.any()
-                assert trunc.all() == (t == 5) and trunc.any() == (t == 5)
-                assert (info["_episode"] == trunc).all() and (info["_final_obs"] == trunc).all()
-                if episode == 0:
-                    np.testing.assert_array_equal(rew, rew_l)
-                    if t < 5:
-                        np.testing.assert_array_equal(obs, obs_l)
-            if episode == 0:
-                # final_obs is the last observation of the ended episode; obs is the next one's.
-                np.testing.assert_array_equal(info["final_obs"], obs_l)
-                assert not np.array_equal(obs, obs_l)
-                assert all(env.get_state(e).step == 0 for e in range(3))
-            assert (info["episode"]["length"] == 6).all()
+# ---------------------------------------------------------------- rewards and statistics ---
 
 
 @pytest.mark.parametrize("local_ratio", [0.25, 1.0, 0.0])
-def test_episode_statistics_and_reward_mixing(local_ratio: float) -> None:
-    # Large pursuers and n_coop 1: food and poison events happen often in a short episode.
+def test_event_counters_and_reward_mixing_with_frequent_events(local_ratio: float) -> None:
+    # Large pursuers and n_coop 1: food and poison events happen often in a short episode, so
+    # the team reward (REF's event sum) differs from every pursuer's own.
     kw = dict(n_pursuers=5, n_evaders=6, n_poison=6, n_coop=1, radius=0.04)
     with mf.make("waterworld", num_envs=3, max_cycles=40, local_ratio=local_ratio, **kw) as env:
         env.reset(seed=7)
@@ -221,7 +134,6 @@ def test_episode_statistics_and_reward_mixing(local_ratio: float) -> None:
                 assert (rew == rew[:, :1]).all()
         assert trunc.all() and not term.any()
         ep = info["episode"]
-        assert (ep["length"] == 40).all()
         assert food.sum() > 0 and poison.sum() > 0
         np.testing.assert_array_equal(ep["food_caught"], food)
         np.testing.assert_array_equal(ep["poison_caught"], poison)
@@ -447,60 +359,13 @@ def test_render_frame() -> None:
         (dict(sensor_range=-0.1), ValueError, "sensor_range"),
         (dict(local_ratio=2), ValueError, "local_ratio"),
         (dict(radius=-0.01), ValueError, "radius"),
-        (dict(radius=float("nan")), ValueError, "radius"),
         (dict(n_coop=0), ValueError, "n_coop"),
-        (dict(n_sensors=2.5), TypeError, "n_sensors"),
-        (dict(speed_features="yes"), TypeError, "speed_features must be a bool"),
-        (dict(food_reward=float("inf")), ValueError, "food_reward"),
         (dict(evader_speed=-1.0), ValueError, "evader_speed"),
-        (dict(colour="red"), TypeError, "unknown waterworld option"),
-        (dict(preset="pettingzoo"), ValueError, "preset"),
-        (dict(num_envs=0), ValueError, "num_envs"),
-        (dict(num_threads=0), ValueError, "num_threads"),
     ],
 )
 def test_invalid_config(options: dict, error: type, match: str) -> None:
     with pytest.raises(error, match=match):
         mf.make("waterworld", **options)
-
-
-@pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")
-def test_invalid_actions_and_use_after_close() -> None:
-    env = mf.make("waterworld", num_envs=2, **SMALL)
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, 4), np.float32))
-    with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, 3, 2), np.float32))
-    with pytest.raises(TypeError, match="real"):
-        env.step(np.zeros((2, 4, 2), np.complex64))
-    with pytest.raises(TypeError, match="real"):
-        env.step(np.full((2, 4, 2), "a"))
-    for bad in (np.nan, np.inf, -np.inf, 1e300):  # 1e300 overflows float32
-        acts = np.zeros((2, 4, 2))
-        acts[1, 2, 0] = bad
-        with pytest.raises(ValueError, match="finite"):
-            env.step(acts)
-    with pytest.raises(ValueError, match="seed"):
-        env.reset(seed=-1)
-    for call in (env.render, env.get_state):
-        with pytest.raises(IndexError, match="index"):
-            call(2)
-    with pytest.raises(IndexError, match="index"):
-        env.set_state(-1, env.get_state(0))
-    env.step(np.zeros((2, 4, 2), np.int64))  # integers are real; still usable after rejections
-    env.close()
-    env.close()
-    assert env.closed
-    for call in (
-        lambda: env.step(zeros(env)),
-        env.reset,
-        env.render,
-        env.get_state,
-        lambda: env.set_state(0, None),
-    ):
-        with pytest.raises(ClosedEnvError, match="closed"):
-            call()
 
 
 def test_invalid_state_is_rejected_and_leaves_env_intact() -> None:
@@ -539,17 +404,3 @@ def test_invalid_state_is_rejected_and_leaves_env_intact() -> None:
             obs_t, rew_t, *_ = twin.step(acts)
             np.testing.assert_array_equal(obs, obs_t)
             np.testing.assert_array_equal(rew, rew_t)
-
-
-def test_set_state_round_trip_and_step_counter() -> None:
-    with mf.make("waterworld", num_envs=2, max_cycles=10, **SMALL) as env:
-        env.reset(seed=0)
-        s = env.get_state(0)
-        s.step = 8
-        env.set_state(1, s)
-        assert states_equal(env.get_state(1), s)
-        _, _, _, trunc, _ = env.step(zeros(env))
-        assert not trunc[1]
-        _, _, _, trunc, info = env.step(zeros(env))
-        assert trunc[1] and not trunc[0]
-        assert info["episode"]["length"][1] == 2  # statistics restart at set_state
