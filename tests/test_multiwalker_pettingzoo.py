@@ -1,17 +1,15 @@
-"""The PettingZoo adapter over Multi-Walker (PettingZoo's own tests), and a statistical
-comparison of the ``pettingzoo`` preset with PettingZoo's multiwalker_v9."""
+"""Multi-Walker against PettingZoo's multiwalker_v9: the adapter's ``state()``, the initial pose,
+and a statistical comparison of the ``pettingzoo`` preset's episodes.  The adapter contract
+(PettingZoo's own API, seed and max-cycles tests included) is in
+``test_pettingzoo_contract.py``."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
-from pettingzoo.test import api_test, max_cycles_test, parallel_api_test, parallel_seed_test
 
 import madrl_fast as mf
-from madrl_fast.envs.pettingzoo import aec_env, pettingzoo_module
 
-# PettingZoo's test utilities report API problems as UserWarnings: make them failures.
-STRICT = pytest.mark.filterwarnings("error::UserWarning")
 SMALL = dict(max_cycles=40)
 AGENTS = ["walker_0", "walker_1", "walker_2"]
 
@@ -24,59 +22,7 @@ def random_actions(env, rng) -> dict[str, np.ndarray]:
     return {a: rng.uniform(-1, 1, 4).astype(np.float32) for a in env.agents}
 
 
-# -- PettingZoo's own test utilities ----------------------------------------------------------
-
-
-@STRICT
-def test_parallel_api():
-    env = small()
-    assert env.vec_env.preset == "pettingzoo"
-    parallel_api_test(env, num_cycles=200)  # falls and max_cycles end episodes on the way
-    env.close()
-
-
-@STRICT
-def test_parallel_seed():
-    parallel_seed_test(small, num_cycles=60)
-
-
-@STRICT
-def test_max_cycles():
-    max_cycles_test(pettingzoo_module("multiwalker"))
-
-
-# Like multiwalker_v9 (which PettingZoo's api_test allow-lists for it), the observation is
-# unbounded (angles, speeds and positions have no finite range), so that warning is expected.
-@pytest.mark.filterwarnings("ignore:Agent's m.* observation space value is -?infinity")
-@STRICT
-def test_aec_api():
-    env = aec_env("multiwalker", render_mode="rgb_array", **SMALL)
-    api_test(env, num_cycles=100)
-    env.close()
-
-
-# -- adapter semantics ------------------------------------------------------------------------
-
-
-def test_agents_spaces_and_episode_end():
-    env = small()
-    assert env.possible_agents == AGENTS
-    assert env.observation_space("walker_1").shape == (31,)
-    assert env.action_space("walker_2").shape == (4,)
-    obs, _ = env.reset(seed=0)
-    assert set(obs) == set(AGENTS) and all(o.dtype == np.float32 for o in obs.values())
-    rng = np.random.default_rng(0)
-    for _ in range(200):
-        obs, rew, term, trunc, _ = env.step(random_actions(env, rng))
-        assert all(type(r) is float for r in rew.values())
-        if not env.agents:
-            break
-    assert env.agents == [] and (all(term.values()) or all(trunc.values()))
-    vec = env.vec_env
-    np.testing.assert_array_equal(np.stack([obs[a] for a in AGENTS]), vec._final_obs[0])
-    with pytest.raises(RuntimeError, match="reset"):
-        env.step(random_actions(env, rng))
-    env.close()
+# -- the adapter's state -----------------------------------------------------------------
 
 
 def test_state_is_base_observations_and_package_pose():
@@ -91,36 +37,6 @@ def test_state_is_base_observations_and_package_pose():
     np.testing.assert_array_equal(state[:72], np.concatenate([obs[a][:24] for a in AGENTS]))
     np.testing.assert_allclose(state[72:], env.vec_env.get_state(0).package, rtol=1e-6)
     env.close()
-
-
-def test_missing_agents_take_the_zero_action():
-    a, b = small(), small()
-    a.reset(seed=5)
-    b.reset(seed=5)
-    rng = np.random.default_rng(0)
-    for _ in range(10):
-        moves = {"walker_0": rng.uniform(-1, 1, 4)}
-        obs_a, rew_a, *_ = a.step(moves)
-        obs_b, rew_b, *_ = b.step({**moves, "walker_1": np.zeros(4), "walker_2": None})
-        assert rew_a == rew_b
-        for agent in AGENTS:
-            np.testing.assert_array_equal(obs_a[agent], obs_b[agent])
-    a.close()
-    b.close()
-
-
-def test_render_and_bad_arguments():
-    env = small(render_mode="rgb_array")
-    env.reset(seed=0)
-    frame = env.render()
-    assert frame.shape == (400, 600, 3) and frame.dtype == np.uint8
-    with pytest.raises(ValueError, match="shape"):
-        env.step({"walker_0": np.zeros(3)})
-    with pytest.raises(ValueError, match="finite"):
-        env.step({"walker_0": np.array([np.nan, 0, 0, 0])})
-    env.close()
-    with pytest.raises(TypeError, match="unknown multiwalker option"):
-        mf.pettingzoo_env("multiwalker", colour="red")
 
 
 # -- initial pose against multiwalker_v9 ------------------------------------------------------

@@ -1,4 +1,7 @@
-"""Env contract (DESIGN section 4) and behaviour checks of the vectorised Pursuit env."""
+"""Behaviour of the Pursuit env: observations, captures, maps, state access, Pursuit-only
+options and errors, and the PettingZoo adapter on a capture.  The contract every task shares
+(spaces, views, seeding, autoreset, statistics, generic errors, close) is in
+``test_env_contract.py`` and ``test_pettingzoo_contract.py``."""
 
 from __future__ import annotations
 
@@ -6,24 +9,22 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
+from madrl_fast.envs.pettingzoo import ParallelAdapter
 from madrl_fast.envs.pursuit import PursuitState
-from tests.env_helpers import rollout, traces_equal
 
 SMALL = dict(n_pursuers=4, n_evaders=6)
 
 
 @pytest.mark.parametrize("preset", ["paper", "pettingzoo"])
-def test_shapes_dtypes_and_spaces(preset: str) -> None:
+def test_observation_layout_per_preset_and_capture_counters(preset: str) -> None:
     with mf.make("pursuit", num_envs=3, preset=preset, **SMALL) as env:
         obs, info = env.reset(seed=1)
         expected = (7, 7, 3) if preset == "pettingzoo" else (148,)
         assert env.single_observation_space.shape == expected
-        assert obs.shape == (3, 4, *expected) and obs.dtype == np.float32
+        assert obs.shape == (3, 4, *expected)
         assert env.single_action_space.n == 5
         obs, rew, term, trunc, info = env.step(np.zeros((3, 4), np.int64))
-        assert rew.shape == (3, 4) and rew.dtype == np.float32
-        assert term.shape == trunc.shape == (3,) and term.dtype == trunc.dtype == bool
-        assert info["final_obs"].shape == obs.shape
+        assert info["captures"].shape == (3,)
         assert set(info["episode"]) == {
             "return",
             "local_return",
@@ -31,9 +32,6 @@ def test_shapes_dtypes_and_spaces(preset: str) -> None:
             "length",
             "captures",
         }
-        for row in obs.reshape(-1, *expected):
-            assert env.single_observation_space.contains(row)
-        assert env.metadata["autoreset_mode"].value == "SameStep"
 
 
 def test_observation_content_default_paper() -> None:
@@ -51,66 +49,20 @@ def test_observation_content_default_paper() -> None:
         assert flat[0, -1] == 0.0 and flat[1, -1] == np.float32(0.5)  # id = i / n
 
 
-def test_buffers_are_reused_views() -> None:
-    with mf.make("pursuit", num_envs=2, **SMALL) as env:
-        obs0, _ = env.reset(seed=0)
-        obs1, rew1, *_ = env.step(np.zeros((2, 4), np.int32))
-        obs2, rew2, *_ = env.step(np.ones((2, 4), np.int32))
-        assert np.shares_memory(obs0, obs1) and np.shares_memory(obs1, obs2)
-        assert np.shares_memory(rew1, rew2)
-
-
-def test_determinism_seed_threads_and_batch_independence() -> None:
-    def make(**kw):
-        return mf.make("pursuit", **SMALL, **kw)
-
-    with make(num_envs=4) as a, make(num_envs=4) as b, make(num_envs=4, num_threads=2) as c:
-        ta, tb, tc = rollout(a, 200, seed=5), rollout(b, 200, seed=5), rollout(c, 200, seed=5)
-        assert traces_equal(ta, tb) and traces_equal(ta, tc)
-        assert not traces_equal(ta, rollout(b, 200, seed=6))
-    # Env e's stream depends only on (seed, e), not on how many envs share the handle.
-    with make(num_envs=1) as one, make(num_envs=5) as five:
-        one.reset(seed=9)
-        five.reset(seed=9)
-        rng = np.random.default_rng(0)
-        for _ in range(150):
-            acts = rng.integers(0, 5, (5, 4))
-            o1, r1, *_ = one.step(acts[:1])
-            o5, r5, *_ = five.step(acts)
-            assert np.array_equal(o1[0], o5[0]) and np.array_equal(r1[0], r5[0])
-
-
-def test_reset_without_seed_continues_the_stream() -> None:
-    with mf.make("pursuit", num_envs=2, **SMALL) as env:
-        first = env.reset(seed=3)[0].copy()
-        again = env.reset()[0].copy()
-        assert not np.array_equal(first, again)
-        assert np.array_equal(env.reset(seed=3)[0], first)
-
-
-def test_same_step_autoreset_and_episode_statistics() -> None:
+def test_team_return_is_the_mean_of_the_local_returns() -> None:
     with mf.make("pursuit", num_envs=3, max_cycles=7, local_ratio=0.25, **SMALL) as env:
-        obs, _ = env.reset(seed=2)
+        env.reset(seed=2)
         rng = np.random.default_rng(1)
-        mixed_sum = np.zeros((3, 4))
         for _ in range(7):
-            prev_state = [env.get_state(e) for e in range(3)]
             obs, rew, term, trunc, info = env.step(rng.integers(0, 5, (3, 4)))
-            mixed_sum += rew
-        assert trunc.all() and not term.any() and info["_episode"].all()
+        assert trunc.all() and not term.any()
         ep = info["episode"]
-        assert (ep["length"] == 7).all()
-        np.testing.assert_allclose(ep["return"], mixed_sum, rtol=1e-5, atol=1e-5)
         # return = 0.25 local + 0.75 team mean, per step and so per episode.
         local_sum = ep["local_return"]
         np.testing.assert_allclose(
             ep["return"], 0.25 * local_sum + 0.75 * local_sum.mean(1, keepdims=True), atol=1e-5
         )
         np.testing.assert_allclose(ep["global_return"], local_sum.mean(1), atol=1e-5)
-        # obs already belongs to the next episode; final_obs is the last one of the old.
-        assert all(env.get_state(e).step == 0 for e in range(3))
-        assert not np.array_equal(info["final_obs"], obs)
-        assert prev_state[0].step == 6
 
 
 def test_capture_terminates_with_catch_reward() -> None:
@@ -252,15 +204,10 @@ def test_state_image_matches_get_state() -> None:
         (dict(x_size=-3), ValueError, "x_size"),
         (dict(n_pursuers=0), ValueError, "n_pursuers"),
         (dict(x_size=4, y_size=4, n_evaders=30), ValueError, "free cells"),
-        (dict(colour="red"), TypeError, "unknown pursuit option"),
         (dict(map_kind="maze"), ValueError, "map_kind"),
         (dict(local_ratio=1.5), ValueError, "local_ratio"),
         (dict(surround=False, n_catch=9), ValueError, "n_catch"),
-        (dict(x_size=2.5), TypeError, "x_size"),
-        (dict(surround="yes"), TypeError, "surround must be a bool"),
         (dict(freeze_evaders=True, external_evaders=True), ValueError, "freeze_evaders"),
-        (dict(preset="gym"), ValueError, "preset"),
-        (dict(num_envs=0), ValueError, "num_envs"),
         (dict(map_kind="user"), ValueError, "obstacle_map"),
         (dict(obstacle_map=np.full((4, 4), 2)), ValueError, "obstacle_map"),
         (dict(obstacle_map=np.zeros((4, 4)), x_size=5), ValueError, "obstacle_map"),
@@ -271,30 +218,12 @@ def test_invalid_config(options: dict, error: type, match: str) -> None:
         mf.make("pursuit", **options)
 
 
-def test_invalid_actions_and_use_after_close() -> None:
-    env = mf.make("pursuit", num_envs=2, **SMALL)
-    env.reset(seed=0)
-    with pytest.raises(ValueError, match="shape"):
-        env.step(np.zeros((2, 3), np.int32))
-    with pytest.raises(TypeError, match="integer"):
-        env.step(np.zeros((2, 4), np.float64))
-    with pytest.raises(ValueError, match=r"\[0, 4\]"):
-        env.step(np.full((2, 4), 5))
-    with pytest.raises(ValueError, match=r"\[0, 4\]"):
-        env.step(np.full((2, 4), -1))
-    with pytest.raises(ValueError, match="evader_actions"):
-        env.step(np.zeros((2, 4), np.int32), np.zeros((2, 6), np.int32))
-    with pytest.raises(ValueError, match="seed"):
-        env.reset(seed=-1)
-    with pytest.raises(IndexError, match="index"):
-        env.render(2)
-    env.step(np.zeros((2, 4), np.int32))  # still usable after rejected calls
-    env.close()
-    env.close()
-    with pytest.raises(RuntimeError, match="closed"):
-        env.step(np.zeros((2, 4), np.int32))
-    with pytest.raises(RuntimeError, match="closed"):
-        env.reset()
+def test_evader_actions_only_with_external_evaders() -> None:
+    with mf.make("pursuit", num_envs=2, **SMALL) as env:
+        env.reset(seed=0)
+        with pytest.raises(ValueError, match="evader_actions"):
+            env.step(np.zeros((2, 4), np.int32), np.zeros((2, 6), np.int32))
+        env.step(np.zeros((2, 4), np.int32))  # still usable after the rejected call
 
 
 def test_external_evaders_validation() -> None:
@@ -330,3 +259,48 @@ def test_invalid_state_is_rejected_and_leaves_env_intact() -> None:
             )
         after = env.get_state(0)
         assert np.array_equal(after.pursuer_xy, good.pursuer_xy)
+
+
+# ------------------------------------------------------------------ PettingZoo adapter ---
+
+
+def window_cxy(adapter: ParallelAdapter, obs: np.ndarray) -> np.ndarray:
+    """One agent's observation as (channel, dx, dy) whatever the preset's layout."""
+    r = adapter.vec_env.config.obs_range
+    if adapter.vec_env.config.obs_layout == "vector":
+        return obs[: 3 * r * r].reshape(3, r, r)
+    return obs.transpose(2, 1, 0)[:3]  # image_yx: [y, x, c]
+
+
+def surround_one_evader(adapter: ParallelAdapter) -> None:
+    """Puts 4 pursuers around the only (frozen) evader, on free cells of the rectangle map."""
+    s = adapter.vec_env.get_state(0)
+    s.evader_xy[:] = [[2, 2]]
+    s.pursuer_xy[:] = [[1, 2], [3, 2], [2, 1], [2, 3]]
+    assert not s.obstacles[tuple(np.concatenate([s.evader_xy, s.pursuer_xy]).T)].any()
+    adapter.vec_env.set_state(0, s)
+
+
+@pytest.mark.parametrize("preset", ["paper", "pettingzoo"])
+def test_adapter_capture_terminates_every_pursuer_with_the_final_obs(preset: str) -> None:
+    env = mf.pettingzoo_env(
+        "pursuit", preset=preset, n_pursuers=4, n_evaders=1, freeze_evaders=True, max_cycles=40
+    )
+    env.reset(seed=3)
+    surround_one_evader(env)
+    obs, rew, term, trunc, _ = env.step({})
+    assert env.agents == []
+    assert term == dict.fromkeys(env.possible_agents, True)
+    assert trunc == dict.fromkeys(env.possible_agents, False)
+    assert all(r > 4 for r in rew.values())  # every pursuer shared the capture
+    # pursuer_0 at (1, 2) sees the others at dx, dy = (2, 0), (1, -1), (1, 1) and no evader.
+    w = window_cxy(env, obs["pursuer_0"])
+    c = env.vec_env.config.obs_range // 2
+    unit = 1.0 / env.vec_env.config.layer_norm
+    expected = np.zeros_like(w[1])
+    for dx, dy in [(0, 0), (2, 0), (1, -1), (1, 1)]:
+        expected[c + dx, c + dy] = unit
+    np.testing.assert_allclose(w[1], expected, rtol=1e-6)
+    assert not w[2].any()
+    np.testing.assert_array_equal(np.stack(list(obs.values())), env.vec_env._final_obs[0])
+    env.close()
