@@ -354,13 +354,13 @@ class Batch {
     worlds_.reserve(cfg_.num_envs);
     stats_.reserve(cfg_.num_envs);
     for (int e = 0; e < cfg_.num_envs; ++e) {
-      worlds_.push_back(MakeWorld());
+      AddWorld();
       stats_.emplace_back(n_agents_);
     }
     std::vector<float> scratch(RowFloats(1));
     for (int e = 0; e < cfg_.num_envs; ++e) {
-      worlds_[e]->Seed(cfg_.seed, static_cast<uint64_t>(e));
-      worlds_[e]->Reset(scratch.data());
+      world(e).Seed(cfg_.seed, static_cast<uint64_t>(e));
+      world(e).Reset(scratch.data());
     }
   }
   Batch(const Batch&) = delete;
@@ -370,8 +370,8 @@ class Batch {
   int num_envs() const { return cfg_.num_envs; }
   int n_agents() const { return n_agents_; }
   int obs_dim() const { return obs_dim_; }
-  World& world(int env) { return *worlds_[env]; }
-  const World& world(int env) const { return *worlds_[env]; }
+  World& world(int env) { return Deref(worlds_[env]); }
+  const World& world(int env) const { return Deref(worlds_[env]); }
 
   // Env `env`'s rows of a [num_envs * n_agents, obs_dim] buffer.
   float* Rows(float* obs, int env) const { return obs + RowFloats(env); }
@@ -381,7 +381,7 @@ class Batch {
     RequireNotNull(obs, "obs");
     pool_.Run(num_envs(), [&](int begin, int end) {
       for (int e = begin; e < end; ++e) {
-        if (reseed) worlds_[e]->Seed(seed, static_cast<uint64_t>(e));
+        if (reseed) world(e).Seed(seed, static_cast<uint64_t>(e));
         StartEpisode(e, Rows(obs, e));
       }
     });
@@ -402,17 +402,37 @@ class Batch {
   template <typename State>
   void SetState(int env, const State& state, float* obs) {
     RequireNotNull(obs, "obs");
-    worlds_[env]->SetState(state, Rows(obs, env));
+    world(env).SetState(state, Rows(obs, env));
     stats_[env].Clear();
   }
 
  private:
-  std::unique_ptr<World> MakeWorld() const {
-    // Worlds are never moved: some hand their address to a physics engine.
-    if constexpr (std::is_same_v<Shared, BatchWorld::NoShared>)
-      return std::make_unique<World>(cfg_);
+  // Worlds sit side by side in one array, never moved (it is reserved up front) but only possible
+  // for movable types; the others (Multi-Walker's: Box2D keeps its address) each get their own
+  // allocation.
+  static constexpr bool kInline = std::is_move_constructible_v<World>;
+  using Slot = std::conditional_t<kInline, World, std::unique_ptr<World>>;
+
+  template <typename S>
+  static auto& Deref(S& slot) {
+    if constexpr (kInline)
+      return slot;
     else
-      return std::make_unique<World>(cfg_, shared_);
+      return *slot;
+  }
+
+  void AddWorld() {
+    if constexpr (std::is_same_v<Shared, BatchWorld::NoShared>)
+      Emplace(cfg_);
+    else
+      Emplace(cfg_, shared_);
+  }
+  template <typename... Args>
+  void Emplace(const Args&... args) {
+    if constexpr (kInline)
+      worlds_.emplace_back(args...);
+    else
+      worlds_.push_back(std::make_unique<World>(args...));
   }
 
   size_t RowFloats(int envs) const { return static_cast<size_t>(envs) * n_agents_ * obs_dim_; }
@@ -431,14 +451,14 @@ class Batch {
   }
 
   void StartEpisode(int env, float* rows) {
-    worlds_[env]->Reset(rows);
+    world(env).Reset(rows);
     stats_[env].Clear();
   }
 
   // One env's share of a step: physics and observation, rewards, flags and counters, and at the
   // episode's end its final observation, statistics and the next episode's first observation.
   void StepEnv(int env, const Inputs& inputs, const StepOut& out) {
-    World& world = *worlds_[env];
+    World& world = this->world(env);
     world.BeginEnvStep();
     float* rows = Rows(out.obs, env);
     const auto outcome = world.Step(inputs, env, rows);
@@ -479,13 +499,13 @@ class Batch {
     }
     out.episode_global_return[env] = static_cast<float>(s.global);
     out.episode_length[env] = s.length;
-    worlds_[env]->WriteEpisode(env, out);
+    world(env).WriteEpisode(env, out);
   }
 
   const Config cfg_;
   const int n_agents_, obs_dim_;
   const Shared shared_;  // before the worlds, which keep references into it
-  std::vector<std::unique_ptr<World>> worlds_;
+  std::vector<Slot> worlds_;  // reserved at construction: never reallocated
   std::vector<EpisodeStats> stats_;
   WorkerPool pool_;
 };
