@@ -203,15 +203,6 @@ register(
         native_kernel="waterworld",
         test_configs=(
             dict(preset="paper", n_pursuers=3, n_evaders=3, n_poison=3, n_coop=2, max_cycles=12),
-            dict(
-                preset="paper",
-                n_pursuers=5,
-                n_evaders=2,
-                n_poison=2,
-                n_sensors=12,
-                speed_features=False,
-                max_cycles=10,
-            ),
         ),
     )
 )

@@ -360,13 +360,13 @@ def test_render_frames(task: str) -> None:
     with build(task, registry.task(task).test_configs[0], num_envs=2) as env:
         env.reset(seed=0)
         env.step(random_actions(env, np.random.default_rng(0)))
-        frames = [env.render(i) for i in range(2)]
+        assert inspect.signature(env.render).parameters["index"].default == 0
+        frames = [env.render(), env.render(1)]
         for frame in frames:
             assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
             assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape == frames[0].shape
             assert (frame != frame[0, 0]).any()  # a picture, not a fill
         assert not np.array_equal(frames[0], frames[1])  # each env its own picture
-        assert env.render().shape == frames[0].shape  # index 0 by default
 
 
 # ----------------------------------------------------------------------------- bad input ---

@@ -159,16 +159,15 @@ def test_state(task: str, config: dict) -> None:
     env.close()
 
 
-@pytest.mark.parametrize("task", task_params())  # one config: drawing ignores the sizes
-def test_render(task: str) -> None:
-    config = registry.task(task).test_configs[0]
+@pytest.mark.parametrize("task, config", CASES)
+def test_render_is_env_zero_of_the_vec_env(task: str, config: dict, monkeypatch) -> None:
+    # The frames themselves are the vec env's (test_env_contract.py draws them); here a stand-in
+    # frame shows what the adapter passes on, without paying for a real one.
     env = adapter(task, config, render_mode="rgb_array")
     env.reset(seed=0)
-    env.step(random_actions(env, np.random.default_rng(0)))
-    frame = env.render()
-    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
-    assert frame.ndim == 3 and frame.shape[2] == 3
-    assert frame.shape == env.vec_env.render(0).shape
+    frame, indices = np.zeros((4, 6, 3), np.uint8), []
+    monkeypatch.setattr(env.vec_env, "render", lambda index=0: indices.append(index) or frame)
+    assert env.render() is frame and indices == [0]
     env.close()
     quiet = adapter(task, config)
     quiet.reset(seed=0)
