@@ -268,24 +268,6 @@ def test_episode_statistics_and_reward_mixing(task: str, config: dict) -> None:
 
 
 # Known deviations from the contract, each an expected failure until fixed (strict: a fix shows).
-LENGTH_FROM_STATE_STEP = {
-    "multiant": "MultiAntEnv.set_state restarts the return but counts info['episode']['length'] "
-    "from state.step (the other tasks count the steps since set_state)"
-}
-
-
-def with_known_deviations(cases: list, deviations: dict[str, str]) -> list:
-    """``cases`` with a strict xfail mark on the tasks named in ``deviations``."""
-    marked = []
-    for case in cases:
-        task = case.values[0]
-        extra = (
-            [pytest.mark.xfail(strict=True, reason=deviations[task])] if task in deviations else []
-        )
-        marked.append(pytest.param(*case.values, id=case.id, marks=[*case.marks, *extra]))
-    return marked
-
-
 @pytest.mark.parametrize("task, config", CASES)
 def test_set_state_round_trip_sets_the_clock(task: str, config: dict) -> None:
     with build(task, config, num_envs=2) as env:
@@ -309,7 +291,7 @@ def test_set_state_round_trip_sets_the_clock(task: str, config: dict) -> None:
         np.testing.assert_allclose(info["episode"]["return"][1], first + rew[1], rtol=1e-5)
 
 
-@pytest.mark.parametrize("task, config", with_known_deviations(CASES, LENGTH_FROM_STATE_STEP))
+@pytest.mark.parametrize("task, config", CASES)
 def test_set_state_restarts_the_episode_length(task: str, config: dict) -> None:
     with build(task, config, num_envs=2) as env:
         if not hasattr(env, "set_state"):

@@ -255,7 +255,8 @@ class MultiAntEnv(VecEnv):
         self._source = np.zeros((n, m.nq + m.nv + 6 * m.nbody))  # the rows obs are gathered from
         self._wrenches = self._source[:, m.nq + m.nv :].reshape(n, m.nbody, 6)
         self._x = np.zeros(n)  # torso centre-of-mass x after the last step or reset
-        self._steps = np.zeros(n, np.int32)
+        self._steps = np.zeros(n, np.int32)  # the episode clock (set_state may set it)
+        self._length = np.zeros(n, np.int32)  # steps since the reset or set_state
         self._return = np.zeros(n)  # running, in float64; published as float32
         self._episode = {
             "return": np.zeros((n, a), np.float32),
@@ -294,6 +295,7 @@ class MultiAntEnv(VecEnv):
         self._qvel[rows] = cfg.reset_qvel_noise * self._rng.normal(rows, m.nv)
         b.forward(ids, stage=FORWARD_STAGE)
         self._steps[rows] = 0
+        self._length[rows] = 0
         self._return[rows] = 0.0
         self._observe(rows)
 
@@ -324,6 +326,7 @@ class MultiAntEnv(VecEnv):
         self._rewards[:] = reward[:, None]
         self._return += reward
         self._steps += 1
+        self._length += 1
 
         height = self._qpos[:, 2]
         finite = np.isfinite(self._qpos).all(1) & np.isfinite(self._qvel).all(1)
@@ -350,7 +353,7 @@ class MultiAntEnv(VecEnv):
         ep["return"][rows] = self._return[rows, None]
         ep["local_return"][rows] = self._return[rows, None]
         ep["global_return"][rows] = self._return[rows]
-        ep["length"][rows] = self._steps[rows]
+        ep["length"][rows] = self._length[rows]
         self._final_obs[rows] = self._obs[rows]
         self._reset_rows(rows)
 
@@ -398,6 +401,7 @@ class MultiAntEnv(VecEnv):
         self._qvel[index] = state.qvel
         self.batch.forward(rows, stage=FORWARD_STAGE)
         self._steps[index] = state.step
+        self._length[index] = 0  # the return and length restart, as in the native kernels
         self._return[index] = 0.0
         self._observe(rows)
         return self._obs[index]
