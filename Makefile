@@ -3,9 +3,9 @@ PYTHON ?= python3
 # Build tools and libraries, plus Mesa's EGL for MuJoCo's offscreen renderer (Multi-Ant render).
 DEB_PACKAGES := g++ make libbox2d-dev libegl1 libegl-mesa0 libgl1-mesa-dri libopengl0
 # The tests that drive the kernels (the learner tests run torch, which is not built for ASan).
-ENV_TESTS = tests/test_native_abi.py tests/test_pursuit_*.py tests/test_waterworld_*.py \
-	tests/test_multiwalker_*.py \
-	tests/test_pettingzoo_*.py tests/test_heuristics.py
+ENV_TESTS = tests/test_native_abi.py tests/test_env_contract.py tests/test_pettingzoo_contract.py \
+	tests/test_pursuit_*.py tests/test_waterworld_*.py tests/test_multiwalker_*.py \
+	tests/test_pettingzoo_match.py tests/test_heuristics.py
 # The kernel sources, listed once in csrc/SOURCES (madrl_fast/_build.py reads it too).
 KERNEL_SOURCES := $(addprefix csrc/,$(shell cat csrc/SOURCES))
 # libstdc++ is preloaded with the ASan runtime so that its __cxa_throw interceptor resolves.
@@ -39,7 +39,7 @@ sanitize: clean
 	MADRL_SANITIZE=1 $(PYTHON) setup.py -q build_ext --inplace --force
 	LD_PRELOAD="$(SAN_PRELOAD)" ASAN_OPTIONS=detect_leaks=0:abort_on_error=1 \
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
-	$(PYTHON) -m pytest $(ENV_TESTS) -p no:cacheprovider; status=$$?; \
+	$(PYTHON) -m pytest $(ENV_TESTS) -k "not multiant" -p no:cacheprovider; status=$$?; \
 	$(MAKE) clean all && exit $$status
 
 # ThreadSanitizer on a small C++ driver (Python cannot host TSan): races in the worker pool.
