@@ -284,10 +284,8 @@ class MultiwalkerEnv(NativeVecEnv):
     ) -> None:
         super().__init__()
         check_runtime(num_envs, num_threads, seed)
-        self.config = cfg = resolve_config(preset, **options)
-        self.preset = preset
-        self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_walkers, num_threads
-        self._open(to_struct(cfg, num_envs, num_threads, seed))
+        cfg = resolve_config(preset, **options)
+        self._create(cfg, preset, cfg.n_walkers, (num_envs, num_threads, seed), to_struct)
         self.obs_shape = (cfg.obs_dim,)
         self.terrain_length = cfg.resolved_terrain_length
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32)

@@ -26,6 +26,23 @@ class NativeVecEnv(VecEnv):
         super().__init__()
         self._closed = True  # until the handle exists: close() and __del__ have nothing to free
 
+    def _create(
+        self,
+        cfg: Any,
+        preset: str,
+        n_agents: int,
+        runtime: tuple[int, int, int],
+        to_struct: Any,
+        *create_args: Any,
+    ) -> None:
+        """Records the resolved config and sizes, then opens the handle: ``runtime`` is
+        ``(num_envs, num_threads, seed)``, ``to_struct(cfg, *runtime)`` the module's config
+        struct, ``create_args`` the create call's extras."""
+        num_envs, num_threads, seed = runtime
+        self.config, self.preset = cfg, preset
+        self.num_envs, self.num_agents, self.num_threads = num_envs, n_agents, num_threads
+        self._open(to_struct(cfg, num_envs, num_threads, seed), *create_args)
+
     def _open(self, struct: Any, *args: Any) -> None:
         """Creates the handle from the config ``struct`` (``args``: the create call's extras)."""
         prefix = f"madrl_{self.kernel}_"

@@ -313,12 +313,10 @@ class PursuitEnv(NativeVecEnv):
     ) -> None:
         super().__init__()
         check_runtime(num_envs, num_threads, seed)
-        self.config, user_map = resolve_config(preset, obstacle_map, **options)
-        self.preset = preset
-        cfg = self.config
-        self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
+        cfg, user_map = resolve_config(preset, obstacle_map, **options)
         map_ptr = _native.pointer(user_map) if user_map is not None else ffi.NULL
-        self._open(to_struct(cfg, num_envs, num_threads, seed), map_ptr)
+        runtime = (num_envs, num_threads, seed)
+        self._create(cfg, preset, cfg.n_pursuers, runtime, to_struct, map_ptr)
 
         high = max(max(cfg.n_pursuers, cfg.n_evaders) / cfg.layer_norm, cfg.obstacle_value, 1.0)
         self.obs_shape = cfg.obs_shape

@@ -216,10 +216,8 @@ class WaterworldEnv(NativeVecEnv):
     ) -> None:
         super().__init__()
         check_runtime(num_envs, num_threads, seed)
-        self.config = cfg = resolve_config(preset, **options)
-        self.preset = preset
-        self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_pursuers, num_threads
-        self._open(to_struct(cfg, num_envs, num_threads, seed))
+        cfg = resolve_config(preset, **options)
+        self._create(cfg, preset, cfg.n_pursuers, (num_envs, num_threads, seed), to_struct)
         self.obs_shape = (cfg.obs_dim,)
         # REF declares +-10 (distances and speeds stay far inside); the id column reaches n.
         high = float(max(10, cfg.n_pursuers))
