@@ -79,7 +79,6 @@ from madrl_fast.envs.base import (
     check_bools,
     check_float,
     check_int,
-    check_runtime,
     config_struct,
 )
 from madrl_fast.envs.native_env import NativeVecEnv
@@ -274,18 +273,16 @@ class MultiwalkerEnv(NativeVecEnv):
     noop_action = np.zeros(ACTION_DIM, np.float32)
     metadata = {**NativeVecEnv.metadata, "render_fps": 50}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        seed: int = 0,
-        num_threads: int = 1,
-        preset: str = "paper",
-        **options: Any,
-    ) -> None:
-        super().__init__()
-        check_runtime(num_envs, num_threads, seed)
-        cfg = resolve_config(preset, **options)
-        self._create(cfg, preset, cfg.n_walkers, (num_envs, num_threads, seed), to_struct)
+    _to_struct = staticmethod(to_struct)
+
+    def _resolve(self, preset: str, options: dict[str, Any]) -> tuple[MultiwalkerConfig, tuple]:
+        return resolve_config(preset, **options), ()
+
+    @staticmethod
+    def _n_agents(cfg: MultiwalkerConfig) -> int:
+        return cfg.n_walkers
+
+    def _setup(self, cfg: MultiwalkerConfig) -> None:
         self.obs_shape = (cfg.obs_dim,)
         self.terrain_length = cfg.resolved_terrain_length
         self.single_observation_space = gym.spaces.Box(-np.inf, np.inf, self.obs_shape, np.float32)

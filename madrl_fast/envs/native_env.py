@@ -14,7 +14,7 @@ import numpy as np
 
 from madrl_fast import _native
 from madrl_fast._native import ffi, lib
-from madrl_fast.envs.base import VecEnv
+from madrl_fast.envs.base import VecEnv, check_runtime
 
 
 class NativeVecEnv(VecEnv):
@@ -22,26 +22,41 @@ class NativeVecEnv(VecEnv):
 
     kernel: str  # "pursuit" -> madrl_pursuit_* and MadrlPursuit
 
-    def __init__(self) -> None:
+    def __init__(
+        self,
+        num_envs: int = 1,
+        seed: int = 0,
+        num_threads: int = 1,
+        preset: str = "paper",
+        **options: Any,
+    ) -> None:
         super().__init__()
         self._closed = True  # until the handle exists: close() and __del__ have nothing to free
-
-    def _create(
-        self,
-        cfg: Any,
-        preset: str,
-        n_agents: int,
-        runtime: tuple[int, int, int],
-        to_struct: Any,
-        *create_args: Any,
-    ) -> None:
-        """Records the resolved config and sizes, then opens the handle: ``runtime`` is
-        ``(num_envs, num_threads, seed)``, ``to_struct(cfg, *runtime)`` the module's config
-        struct, ``create_args`` the create call's extras."""
-        num_envs, num_threads, seed = runtime
+        check_runtime(num_envs, num_threads, seed)
+        cfg, create_args = self._resolve(preset, options)
         self.config, self.preset = cfg, preset
-        self.num_envs, self.num_agents, self.num_threads = num_envs, n_agents, num_threads
-        self._open(to_struct(cfg, num_envs, num_threads, seed), *create_args)
+        self.num_envs, self.num_agents = num_envs, self._n_agents(cfg)
+        self.num_threads = num_threads
+        self._open(self._to_struct(cfg, num_envs, num_threads, seed), *create_args)
+        self._setup(cfg)
+
+    # -- what a task module supplies ----------------------------------------------------------
+    def _resolve(self, preset: str, options: dict[str, Any]) -> tuple[Any, tuple]:
+        """``(config, extra create arguments)`` from the preset and the options."""
+        raise NotImplementedError
+
+    @staticmethod
+    def _n_agents(cfg: Any) -> int:
+        raise NotImplementedError
+
+    @staticmethod
+    def _to_struct(cfg: Any, num_envs: int, num_threads: int, seed: int) -> Any:
+        """The kernel's config struct."""
+        raise NotImplementedError
+
+    def _setup(self, cfg: Any) -> None:
+        """Spaces and buffers, once the handle is open."""
+        raise NotImplementedError
 
     def _open(self, struct: Any, *args: Any) -> None:
         """Creates the handle from the config ``struct`` (``args``: the create call's extras)."""

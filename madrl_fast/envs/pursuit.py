@@ -64,7 +64,6 @@ from madrl_fast.envs.base import (
     check_bools,
     check_float,
     check_int,
-    check_runtime,
     config_struct,
 )
 from madrl_fast.envs.native_env import NativeVecEnv
@@ -302,22 +301,19 @@ class PursuitEnv(NativeVecEnv):
     noop_action = 4  # stay: what the PettingZoo adapter plays for agents given no action
     metadata = {**NativeVecEnv.metadata, "render_fps": 5}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        seed: int = 0,
-        num_threads: int = 1,
-        preset: str = "paper",
-        obstacle_map: Any = None,
-        **options: Any,
-    ) -> None:
-        super().__init__()
-        check_runtime(num_envs, num_threads, seed)
-        cfg, user_map = resolve_config(preset, obstacle_map, **options)
-        map_ptr = _native.pointer(user_map) if user_map is not None else ffi.NULL
-        runtime = (num_envs, num_threads, seed)
-        self._create(cfg, preset, cfg.n_pursuers, runtime, to_struct, map_ptr)
+    # Options: every PursuitConfig field, plus ``obstacle_map`` (a user map).
+    _to_struct = staticmethod(to_struct)
 
+    def _resolve(self, preset: str, options: dict[str, Any]) -> tuple[PursuitConfig, tuple]:
+        obstacle_map = options.pop("obstacle_map", None)
+        cfg, user_map = resolve_config(preset, obstacle_map, **options)
+        return cfg, (_native.pointer(user_map) if user_map is not None else ffi.NULL,)
+
+    @staticmethod
+    def _n_agents(cfg: PursuitConfig) -> int:
+        return cfg.n_pursuers
+
+    def _setup(self, cfg: PursuitConfig) -> None:
         high = max(max(cfg.n_pursuers, cfg.n_evaders) / cfg.layer_norm, cfg.obstacle_value, 1.0)
         self.obs_shape = cfg.obs_shape
         self.single_observation_space = gym.spaces.Box(0.0, high, self.obs_shape, np.float32)

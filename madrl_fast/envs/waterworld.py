@@ -54,7 +54,6 @@ from madrl_fast.envs.base import (
     check_bools,
     check_float,
     check_int,
-    check_runtime,
     config_struct,
 )
 from madrl_fast.envs.native_env import NativeVecEnv
@@ -206,18 +205,16 @@ class WaterworldEnv(NativeVecEnv):
     noop_action = np.zeros(ACTION_DIM, np.float32)
     metadata = {**NativeVecEnv.metadata, "render_fps": 15}
 
-    def __init__(
-        self,
-        num_envs: int = 1,
-        seed: int = 0,
-        num_threads: int = 1,
-        preset: str = "paper",
-        **options: Any,
-    ) -> None:
-        super().__init__()
-        check_runtime(num_envs, num_threads, seed)
-        cfg = resolve_config(preset, **options)
-        self._create(cfg, preset, cfg.n_pursuers, (num_envs, num_threads, seed), to_struct)
+    _to_struct = staticmethod(to_struct)
+
+    def _resolve(self, preset: str, options: dict[str, Any]) -> tuple[WaterworldConfig, tuple]:
+        return resolve_config(preset, **options), ()
+
+    @staticmethod
+    def _n_agents(cfg: WaterworldConfig) -> int:
+        return cfg.n_pursuers
+
+    def _setup(self, cfg: WaterworldConfig) -> None:
         self.obs_shape = (cfg.obs_dim,)
         # REF declares +-10 (distances and speeds stay far inside); the id column reaches n.
         high = float(max(10, cfg.n_pursuers))
