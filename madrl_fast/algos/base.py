@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol, runtime_checkable
 
 import gymnasium as gym
+import numpy as np
 
 from madrl_fast import registry
 
@@ -44,6 +45,11 @@ class EnvSpec:
     @property
     def discrete(self) -> bool:
         return isinstance(self.action_space, gym.spaces.Discrete)
+
+
+def is_int(value: Any) -> bool:
+    """An integer that is not a bool (config validation of runs and learners)."""
+    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 class LearnerConfig:

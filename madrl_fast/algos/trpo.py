@@ -29,7 +29,7 @@ from torch import nn
 from torch.distributions import Independent
 
 from madrl_fast.actors import TorchActor
-from madrl_fast.algos.base import EnvSpec, LearnerConfig
+from madrl_fast.algos.base import EnvSpec, LearnerConfig, is_int
 from madrl_fast.algos.trpo_step import TRPOStepConfig, grouped_trpo_step, trpo_step
 from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline, PerAgentBaselines
 from madrl_fast.rollout import (
@@ -51,10 +51,6 @@ from madrl_fast.seeding import seed_for
 from madrl_fast.sources.batch import Batch
 
 Baseline = LinearFeatureBaseline | MLPValueBaseline | PerAgentBaselines
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass
@@ -89,8 +85,8 @@ class TRPOConfig(LearnerConfig):
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)  # JSON and argparse give lists
         checks = {
-            "batch_size": _is_int(self.batch_size) and self.batch_size >= 1,
-            "cg_iters": _is_int(self.cg_iters) and self.cg_iters >= 1,
+            "batch_size": is_int(self.batch_size) and self.batch_size >= 1,
+            "cg_iters": is_int(self.cg_iters) and self.cg_iters >= 1,
             "gamma": 0.0 <= self.gamma <= 1.0,
             "gae_lambda": 0.0 <= self.gae_lambda <= 1.0,
             "max_kl": self.max_kl > 0,
@@ -99,7 +95,7 @@ class TRPOConfig(LearnerConfig):
             "policy": self.policy in ("mlp", "cnn", "gru"),
             "scheme": self.scheme in SCHEMES,
             "fvp": self.fvp in ("autograd", "finite_difference"),
-            "hidden": all(_is_int(h) and h >= 1 for h in self.hidden),
+            "hidden": all(is_int(h) and h >= 1 for h in self.hidden),
         }
         for name, ok in checks.items():
             if not ok:

@@ -11,18 +11,12 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-import numpy as np
-
 import madrl_fast as mf
 from madrl_fast import registry
-from madrl_fast.algos.base import ALGOS
+from madrl_fast.algos.base import ALGOS, is_int
 
 DEFAULT_ITERATIONS = 100  # without a time budget or an explicit count
 AUTO_RESET_EPISODES = 10  # env_reset_every=0: reset after about this many max_cycles of steps
-
-
-def _is_int(value: Any) -> bool:
-    return isinstance(value, int | np.integer) and not isinstance(value, bool)
 
 
 @dataclass
@@ -78,14 +72,14 @@ class RunConfig:
             self.progress = "bar" if self.progress else "lines"
         positive = ("num_envs", "num_threads", "eval_episodes", "log_every")
         positive += ("checkpoint_every",)
-        checks = {n: _is_int(getattr(self, n)) and getattr(self, n) >= 1 for n in positive}
+        checks = {n: is_int(getattr(self, n)) and getattr(self, n) >= 1 for n in positive}
         checks |= {
-            "seed": _is_int(self.seed) and 0 <= self.seed < 2**63,
-            "env_reset_every": _is_int(self.env_reset_every) and self.env_reset_every >= 0,
-            "torch_threads": _is_int(self.torch_threads) and self.torch_threads >= 0,
+            "seed": is_int(self.seed) and 0 <= self.seed < 2**63,
+            "env_reset_every": is_int(self.env_reset_every) and self.env_reset_every >= 0,
+            "torch_threads": is_int(self.torch_threads) and self.torch_threads >= 0,
             "reward": self.reward in ("local", "global"),
             "iterations": self.iterations is None
-            or (_is_int(self.iterations) and self.iterations >= 1),
+            or (is_int(self.iterations) and self.iterations >= 1),
             "progress": self.progress in ("auto", "bar", "lines", "off"),
             "time_budget_minutes": self.time_budget_minutes is None or self.time_budget_minutes > 0,
         }

@@ -7,8 +7,8 @@ import json
 from pathlib import Path
 from typing import Any
 
-from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all, format_table
-from madrl_fast.runner.loop import load_run
+from madrl_fast.evaluate import format_table
+from madrl_fast.runner.loop import evaluate_learner, load_run
 from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
 
 
@@ -39,10 +39,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if episodes < 1:
         parser.error("--episodes must be >= 1")
     deterministic = run.eval_deterministic if args.deterministic is None else args.deterministic
-    mode = "deterministic" if deterministic else "stochastic"
     seed = seed_for(run.seed, EVAL_SEED_KEY) if args.seed is None else args.seed
-    with run.make_env(min(episodes, MAX_EVAL_ENVS)) as env:
-        result = evaluate_all(env, lambda: learner.actor(mode), episodes, seed, deterministic)
+    result = evaluate_learner(run, learner, episodes, seed, deterministic)
     result["iteration"] = checkpoint["runner"]["iteration"]
     result["agent_steps"] = checkpoint["runner"]["agent_steps"]
     print(f"{args.run_dir}: iteration {result['iteration']}, {result['agent_steps']} agent-steps")

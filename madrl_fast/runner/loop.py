@@ -89,6 +89,27 @@ def _resolve_resume(
     return resumed, saved_learner
 
 
+def read_checkpoint(path: Path) -> dict[str, Any]:
+    """A run's ``checkpoint.pt``, refused (``ValueError``) unless this version wrote it."""
+    checkpoint = load_checkpoint(path)
+    if checkpoint.get("format") != CHECKPOINT_FORMAT:
+        raise ValueError(
+            f"{path}: checkpoint format {checkpoint.get('format')!r}, this version reads "
+            f"{CHECKPOINT_FORMAT}"
+        )
+    return checkpoint
+
+
+def evaluate_learner(
+    run: RunConfig, learner: Any, episodes: int, seed: int, deterministic: bool
+) -> dict[str, Any]:
+    """``evaluate.evaluate_all`` of the learner's actor on fresh envs of the run's task
+    (complete episodes, global return, spec 5.8)."""
+    mode = "deterministic" if deterministic else "stochastic"
+    with run.make_env(min(episodes, MAX_EVAL_ENVS)) as env:
+        return evaluate_all(env, lambda: learner.actor(mode), episodes, seed, deterministic)
+
+
 def _default_run_dir(run: RunConfig) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{run.env}-seed{run.seed}-{stamp}"
@@ -113,12 +134,7 @@ def prepare(run: RunConfig, learner_config: LearnerConfig | None = None) -> Sess
     ckpt_path = run_dir / "checkpoint.pt"
     checkpoint = None
     if run.resume is not None:
-        checkpoint = load_checkpoint(ckpt_path)
-        if checkpoint.get("format") != CHECKPOINT_FORMAT:
-            raise ValueError(
-                f"{ckpt_path}: checkpoint format {checkpoint.get('format')!r}, this version "
-                f"reads {CHECKPOINT_FORMAT}"
-            )
+        checkpoint = read_checkpoint(ckpt_path)
     elif ckpt_path.exists():
         raise FileExistsError(f"{run_dir} already holds a run; continue it with --resume {run_dir}")
 
@@ -335,18 +351,12 @@ class Session:
         """The final policy on fresh envs: complete episodes, global return (spec 5.8); None
         when a signal interrupts it."""
         run = self.run_config
-        mode = "deterministic" if run.eval_deterministic else "stochastic"
         seed = seed_for(run.seed, EVAL_SEED_KEY)
         print(f"evaluating: {run.eval_episodes} episodes (Ctrl-C skips)", flush=True)
         try:
-            with run.make_env(min(run.eval_episodes, MAX_EVAL_ENVS)) as env:
-                return evaluate_all(
-                    env,
-                    lambda: self.learner.actor(mode),
-                    run.eval_episodes,
-                    seed,
-                    run.eval_deterministic,
-                )
+            return evaluate_learner(
+                run, self.learner, run.eval_episodes, seed, run.eval_deterministic
+            )
         except KeyboardInterrupt:
             return None
 
@@ -369,9 +379,7 @@ def load_run(run_dir: str | Path) -> dict[str, Any]:
     learner's state loaded (its policy in eval mode)."""
     run_dir = Path(run_dir)
     run, learner_config = read_run_configs(run_dir)
-    checkpoint = load_checkpoint(run_dir / "checkpoint.pt")
-    if checkpoint.get("format") != CHECKPOINT_FORMAT:
-        raise ValueError(f"{run_dir / 'checkpoint.pt'}: checkpoint format not {CHECKPOINT_FORMAT}")
+    checkpoint = read_checkpoint(run_dir / "checkpoint.pt")
     with run.make_env(1) as env:
         learner = learner_class(run.algo)(learner_config, EnvSpec.of(env), run.seed)
     learner.load_state_dict(checkpoint["learner"])
