@@ -45,26 +45,17 @@ class TrainedPolicy:
     def env_id(self) -> str:
         return self.run.env
 
-    def make_env(self, num_envs: int = 1, seed: int = 0, **runtime: Any) -> Any:
+    def make_env(self, num_envs: int = 1, seed: int = 0) -> Any:
         """A vector env of the run's task, preset and options (training reward mix)."""
-        env = self.run.make_env(num_envs, seed)
-        if runtime:
-            env.close()
-            raise TypeError(f"make_env takes num_envs and seed only, got {sorted(runtime)}")
-        return env
+        return self.run.make_env(num_envs, seed)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions for ``obs[E, A, *obs_shape]`` (or one env's ``obs[A, *obs_shape]``)."""
         obs = np.asarray(obs, np.float32)
-        single = obs.ndim == len(self._obs_shape) + 1
-        if obs.shape[-len(self._obs_shape) :] != self._obs_shape or obs.ndim not in (
-            len(self._obs_shape) + 1,
-            len(self._obs_shape) + 2,
-        ):
-            raise ValueError(
-                f"obs must have shape (num_envs, n_agents, *{self._obs_shape}) or "
-                f"(n_agents, *{self._obs_shape}), got {obs.shape}"
-            )
+        row = (self.learner.spec.n_agents, *self._obs_shape)  # one env's observations
+        single = obs.ndim == len(row)
+        if obs.ndim not in (len(row), len(row) + 1) or obs.shape[-len(row) :] != row:
+            raise ValueError(f"obs must have shape (num_envs, *{row}) or {row}, got {obs.shape}")
         actions = self._actor(obs[None] if single else obs)
         return actions[0] if single else actions
 

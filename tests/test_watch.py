@@ -48,6 +48,8 @@ def test_trained_policy_mp4_and_load_policy(run_dir, tmp_path, capsys):
         assert np.array_equal(policy.act(obs[1]), actions[1])  # one env's obs works too
     with pytest.raises(ValueError, match="obs must have shape"):
         policy.act(np.zeros((3, 2, 7), np.float32))
+    with pytest.raises(ValueError, match="obs must have shape"):  # 3 agents, the task has 2
+        policy.act(np.zeros((3, *obs.shape[2:]), np.float32))
 
 
 def test_human_mode_shows_a_window(monkeypatch, capsys):
