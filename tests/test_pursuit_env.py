@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 import madrl_fast as mf
+from madrl_fast import registry
 from madrl_fast.envs.pettingzoo import ParallelAdapter
 from madrl_fast.envs.pursuit import PursuitState
 
@@ -156,17 +157,8 @@ def test_random_maps_redrawn_per_env_and_reset() -> None:
 
 
 def test_large_paper_task_runs() -> None:
-    with mf.make(
-        "pursuit",
-        num_envs=2,
-        x_size=128,
-        y_size=128,
-        n_pursuers=200,
-        n_evaders=200,
-        obs_range=21,
-        surround=False,
-        n_catch=16,
-    ) as env:
+    # The paper's large configuration, as the benchmark runs it.
+    with mf.make("pursuit", num_envs=2, **registry.task("pursuit").bench.large_config) as env:
         obs, _ = env.reset(seed=0)
         assert obs.shape == (2, 200, 3 * 21 * 21 + 1)
         for _ in range(5):
