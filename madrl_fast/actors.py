@@ -81,10 +81,6 @@ class TorchActor:
         self.prev_action: np.ndarray | None = None
         self.pending_reset: np.ndarray | None = None
 
-    @property
-    def deterministic(self) -> bool:
-        return self.mode == "deterministic"
-
     def reset_carry(self, num_envs: int, n_agents: int) -> None:
         """A fresh recurrent carry for num_envs envs: zero state, every env starting."""
         self.state = self.policy.initial_state(num_envs)

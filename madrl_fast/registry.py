@@ -18,7 +18,7 @@ and one :func:`register` call below (``docs/DESIGN.md``, "Adding a task").
 from __future__ import annotations
 
 import importlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 
@@ -97,8 +97,6 @@ class TaskSpec:
     """Small option sets (``preset`` included) the contract tests build the task with."""
     requires: tuple[str, ...] = ()
     """Optional Python packages the env module imports (e.g. ``mujoco``)."""
-    extras: dict[str, str] = field(default_factory=dict)
-    """Further named ``"module:attribute"`` pieces (free for tools; not read by the core)."""
 
 
 TASKS: dict[str, TaskSpec] = {}
