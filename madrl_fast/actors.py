@@ -20,19 +20,33 @@ here; ``reset(mask)`` (every env for ``None``) makes the next step start an epis
 zero previous action), as the env's same-step autoreset requires.  Discrete actions come back as
 int32 (the env's dtype), Box actions as float32, unclipped in the stochastic and deterministic
 modes (the env clips, or, as REF, does not).
+
+Speed: ``act`` draws from the distribution's tensors directly (softmax + ``torch.multinomial`` on
+the normalised logits, ``torch.normal`` on the Gaussian's mean and scale: the very calls
+``Categorical.sample`` / ``Normal.sample`` make, so the draws, their log-probabilities and the
+generator's consumption are the same) instead of going through ``sample`` and ``log_prob``.
+``sampler="inverse_cdf"`` (opt-in; other draws, so other results) replaces ``torch.multinomial``
+by one uniform per row against the cumulative probabilities, several times cheaper on these
+5-action rows.
 """
 
 from __future__ import annotations
 
+import math
 from typing import Literal
 
 import gymnasium as gym
 import numpy as np
 import torch
 from torch import nn
+from torch.distributions import Categorical, Distribution, Independent, Normal
+
+from madrl_fast import timing
 
 ActorMode = Literal["stochastic", "deterministic", "epsilon_greedy", "noise"]
 ACTOR_MODES: tuple[str, ...] = ("stochastic", "deterministic", "epsilon_greedy", "noise")
+SAMPLERS: tuple[str, ...] = ("multinomial", "inverse_cdf")
+_LOG_SQRT_2PI = math.log(math.sqrt(2 * math.pi))  # the constant of Normal.log_prob
 
 
 class TorchActor:
@@ -41,6 +55,7 @@ class TorchActor:
     ``log_probs`` are the policy's log-probabilities of the actions returned (meaningful for
     ``stochastic``; the other modes report them for the action actually played, unclipped).
     ``generator`` drives the epsilon and noise draws (``None``: torch's global generator).
+    ``sampler`` picks how ``stochastic`` draws a Discrete action (module docstring).
     """
 
     def __init__(
@@ -51,6 +66,8 @@ class TorchActor:
         epsilon: float = 0.0,
         noise_std: float = 0.0,
         generator: torch.Generator | None = None,
+        *,
+        sampler: str = "multinomial",
     ):
         if mode not in ACTOR_MODES:
             raise ValueError(f"mode must be one of {ACTOR_MODES}, got {mode!r}")
@@ -63,6 +80,9 @@ class TorchActor:
             raise ValueError(f"epsilon must be in [0, 1], got {epsilon!r}")
         if not noise_std >= 0.0:
             raise ValueError(f"noise_std must be >= 0, got {noise_std!r}")
+        if sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
+        self.sampler = sampler
         self.policy = policy
         self.mode = mode
         self.epsilon = float(epsilon)
@@ -105,26 +125,64 @@ class TorchActor:
             actions = torch.maximum(torch.minimum(actions + noise, self._high), self._low)
         return actions
 
+    def _draw(self, dist: Distribution) -> tuple[torch.Tensor, torch.Tensor]:
+        """(actions, log_probs) of a stochastic draw, from the distribution's tensors."""
+        if isinstance(dist, Categorical) and dist._param is dist.__dict__.get("logits"):
+            logits = dist.logits  # built from logits, normalised by Categorical itself
+            probs = torch.softmax(logits, dim=-1)  # what Categorical.probs computes
+            flat = probs.reshape(-1, logits.shape[-1])
+            if self.sampler == "inverse_cdf":
+                cdf = flat.cumsum(dim=-1)
+                u = torch.rand((flat.shape[0], 1), dtype=flat.dtype, generator=self.generator)
+                actions = (u > cdf[:, :-1]).sum(dim=-1)
+            else:  # Categorical.sample's call: one draw per row
+                actions = torch.multinomial(flat, 1, True).reshape(-1)
+            actions = actions.reshape(logits.shape[:-1])
+            return actions, logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+        if isinstance(dist, Independent) and isinstance(dist.base_dist, Normal):
+            return self._draw_normal(dist.base_dist, dist.reinterpreted_batch_ndims)
+        actions = dist.sample()  # any other distribution (a learner's own)
+        return actions, dist.log_prob(actions)
+
+    @staticmethod
+    def _draw_normal(normal: Normal, event_dims: int) -> tuple[torch.Tensor, torch.Tensor]:
+        loc, scale = normal.loc, normal.scale
+        actions = torch.normal(loc, scale.expand(loc.shape))  # as Normal.sample
+        # Normal.log_prob term by term, summed over the event axes as Independent does.
+        var = scale**2
+        log_prob = -((actions - loc) ** 2) / (2 * var) - scale.log() - _LOG_SQRT_2PI
+        if event_dims:
+            log_prob = log_prob.reshape(*log_prob.shape[: log_prob.dim() - event_dims], -1).sum(-1)
+        return actions, log_prob
+
     def act(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(actions[E, A, ...], log_probs[E, A] float32) for obs[E, A, *obs_shape]."""
         with torch.no_grad():
-            if self.recurrent:
-                if self.state is None:
-                    self.reset_carry(obs.shape[0], obs.shape[1])
-                dist, self.state = self.policy.step(
-                    torch.as_tensor(obs),
-                    torch.from_numpy(self.prev_action),
-                    self.state,
-                    torch.from_numpy(self.pending_reset),
-                )
-            else:
-                dist = self.policy(torch.as_tensor(obs))
-            actions = self._choose(dist)
-            log_probs = dist.log_prob(actions)
-        if self.recurrent:
-            self.prev_action[:] = actions.numpy()
-            self.pending_reset[:] = False
-        return actions.numpy().astype(self.dtype), log_probs.numpy()
+            with timing.section("sample/policy_forward"):
+                if self.recurrent:
+                    if self.state is None:
+                        self.reset_carry(obs.shape[0], obs.shape[1])
+                    dist, self.state = self.policy.step(
+                        torch.as_tensor(obs),
+                        torch.from_numpy(self.prev_action),
+                        self.state,
+                        torch.from_numpy(self.pending_reset),
+                    )
+                else:
+                    dist = self.policy(torch.as_tensor(obs))
+            with timing.section("sample/action_sampling"):
+                if self.mode == "stochastic":
+                    actions, log_probs = self._draw(dist)
+                else:
+                    actions = self._choose(dist)
+                    log_probs = dist.log_prob(actions)
+                if self.recurrent:
+                    self.prev_action[:] = actions.numpy()
+                    self.pending_reset[:] = False
+                out = actions.numpy()
+                if out.dtype != self.dtype:
+                    out = out.astype(self.dtype)
+        return out, log_probs.numpy()
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.act(obs)[0]

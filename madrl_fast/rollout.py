@@ -34,6 +34,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from madrl_fast import timing
+
 # policy_fn(obs[E, A, *obs_shape]) -> (actions[E, A, *action_shape], log_probs[E, A])
 PolicyFn = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 # predict(obs[N, *obs_shape], t[N]) -> values[N]
@@ -206,23 +208,28 @@ def collect(
         (E, A, *obs_shape) the observation after the last step, to continue from; a view of the
         env's buffer (valid until the next env call), also copied into ``buffer.last_obs``.
     """
+    section = timing.section  # the breakdown's timer (madrl_fast.timing): free while off
     for t in range(buffer.T):
         obs_t = buffer.obs[t]  # (E, A, *obs_shape)
-        _copy_into(obs_t, obs, "obs")  # before env.step overwrites the env's buffer in place
+        with section("sample/buffer_writes"):
+            _copy_into(obs_t, obs, "obs")  # before env.step overwrites the env's buffer in place
         actions, log_probs = policy_fn(obs_t)
-        obs, rewards, terminated, truncated, info = env.step(actions)
-        buffer._add_outcome(
-            t,
-            actions,
-            log_probs,
-            rewards,
-            terminated,
-            truncated,
-            info["final_obs"],
-            info["_final_obs"],
-        )
+        with section("sample/env_step"):
+            obs, rewards, terminated, truncated, info = env.step(actions)
+        with section("sample/buffer_writes"):
+            buffer._add_outcome(
+                t,
+                actions,
+                log_probs,
+                rewards,
+                terminated,
+                truncated,
+                info["final_obs"],
+                info["_final_obs"],
+            )
         if on_step is not None:
-            on_step(t, info)
+            with section("sample/episode_hooks"):
+                on_step(t, info)
     _copy_into(buffer.last_obs, obs, "obs")
     return obs
 

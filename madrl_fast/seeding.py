@@ -16,6 +16,7 @@ WORKER_SEED_KEY = 4  # seed_for(seed, WORKER_SEED_KEY, worker, ...): PS-A3C's wo
 CURRICULUM_TRAIN_KEY = 5  # seed_for(seed, CURRICULUM_TRAIN_KEY, lesson)
 CURRICULUM_EVAL_KEY = 6  # seed_for(seed, CURRICULUM_EVAL_KEY, trial)
 CURRICULUM_SCHEDULE_KEY = 7  # seed_for(seed, CURRICULUM_SCHEDULE_KEY)
+CG_SUBSAMPLE_KEY = 8  # seed_for(seed, CG_SUBSAMPLE_KEY): PS-TRPO's --cg-subsample row draws
 
 
 def seed_for(seed: int, *keys: int) -> int:

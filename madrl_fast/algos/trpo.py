@@ -28,6 +28,7 @@ import torch
 from torch import nn
 from torch.distributions import Independent
 
+from madrl_fast import timing
 from madrl_fast.actors import TorchActor
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, is_int
 from madrl_fast.algos.trpo_step import TRPOStepConfig, grouped_trpo_step, trpo_step
@@ -47,7 +48,7 @@ from madrl_fast.schemes import (
     learner_view,
     rollout_steps,
 )
-from madrl_fast.seeding import seed_for
+from madrl_fast.seeding import CG_SUBSAMPLE_KEY, seed_for
 from madrl_fast.sources.batch import Batch
 
 Baseline = LinearFeatureBaseline | MLPValueBaseline | PerAgentBaselines
@@ -81,6 +82,14 @@ class TRPOConfig(LearnerConfig):
     """Damping of the Fisher-vector product."""
     fvp: Literal["autograd", "finite_difference"] = "autograd"
     """Fisher-vector products by double backprop, or by finite differences (REF's GRU path)."""
+    cg_subsample: float = 1.0
+    """Fraction of the batch the Fisher-vector products (conjugate gradient) use, as rllab's
+    subsample_factor; 1 = all (default). Rows (feed-forward) or envs (recurrent) are drawn
+    without replacement each iteration from the learner's own generator; gradient and line
+    search still use the whole batch. Opt-in: it changes the learning results."""
+    sampler: Literal["multinomial", "inverse_cdf"] = "multinomial"
+    """How the collecting actor draws Discrete actions: torch.multinomial (default, as
+    Categorical.sample) or an inverse-CDF draw (opt-in; faster, other draws)."""
 
     def __post_init__(self) -> None:
         self.hidden = tuple(self.hidden)  # JSON and argparse give lists
@@ -95,6 +104,8 @@ class TRPOConfig(LearnerConfig):
             "policy": self.policy in ("mlp", "cnn", "gru"),
             "scheme": self.scheme in SCHEMES,
             "fvp": self.fvp in ("autograd", "finite_difference"),
+            "cg_subsample": 0.0 < self.cg_subsample <= 1.0,
+            "sampler": self.sampler in ("multinomial", "inverse_cdf"),
             "hidden": all(is_int(h) and h >= 1 for h in self.hidden),
         }
         for name, ok in checks.items():
@@ -118,7 +129,11 @@ class TRPOConfig(LearnerConfig):
 
     def step_config(self) -> TRPOStepConfig:
         return TRPOStepConfig(
-            max_kl=self.max_kl, cg_iters=self.cg_iters, cg_damping=self.cg_damping, fvp=self.fvp
+            max_kl=self.max_kl,
+            cg_iters=self.cg_iters,
+            cg_damping=self.cg_damping,
+            fvp=self.fvp,
+            fvp_subsample=self.cg_subsample,
         )
 
 
@@ -149,6 +164,8 @@ class TRPOLearner:
         )
         self.baseline = self._build_baseline(seed)
         self.step_config = config.step_config()
+        # Only --cg-subsample draws from it (the global generator drives the actions).
+        self._subsample_generator = torch.Generator().manual_seed(seed_for(seed, CG_SUBSAMPLE_KEY))
 
     def _build_baseline(self, seed: int) -> Baseline:
         """One baseline on agent rows (shared), one per agent (concurrent), or one on joint
@@ -177,14 +194,21 @@ class TRPOLearner:
         )
 
     def actor(self, mode: str = "stochastic", **options: Any) -> TorchActor:
+        if mode == "stochastic":
+            options.setdefault("sampler", self.config.sampler)
         return TorchActor(self._policy, self.spec.action_space, mode, **options)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"policy": self._policy.state_dict(), "baseline": self.baseline.state_dict()}
+        state = {"policy": self._policy.state_dict(), "baseline": self.baseline.state_dict()}
+        if self.config.cg_subsample < 1.0:  # default runs' checkpoints stay as they were
+            state["cg_subsample_generator"] = self._subsample_generator.get_state()
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self._policy.load_state_dict(state["policy"])
         self.baseline.load_state_dict(state["baseline"])
+        if "cg_subsample_generator" in state:
+            self._subsample_generator.set_state(state["cg_subsample_generator"])
 
     def update(self, batch: Batch) -> dict[str, Any]:
         config, buffer = self.config, batch.buffer
@@ -193,37 +217,40 @@ class TRPOLearner:
         view = learner_view(config.scheme, buffer)  # per agent-step, or joint per env-step
         G = view.n_agents
         t_index = batch.time_index
-        obs_rows = flat(view.obs)  # (T * E * G, *obs_shape)
-        t_rows = flat(t_index, G)
-        values = self.baseline.predict(obs_rows, t_rows).reshape(T, E, G)
-        next_values = bootstrap_values(
-            view, self.baseline.predict, t_index, config.bootstrap_truncation
-        )
-        advantages, _ = gae(
-            view.rewards,
-            values,
-            next_values,
-            buffer.terminated,
-            buffer.truncated,
-            config.gamma,
-            config.gae_lambda,
-            config.bootstrap_truncation,
-        )
-        advantages = self._standardize(advantages)  # (T, E, G)
+        with timing.section("update/advantages"):
+            obs_rows = flat(view.obs)  # (T * E * G, *obs_shape)
+            t_rows = flat(t_index, G)
+            values = self.baseline.predict(obs_rows, t_rows).reshape(T, E, G)
+            next_values = bootstrap_values(
+                view, self.baseline.predict, t_index, config.bootstrap_truncation
+            )
+            advantages, _ = gae(
+                view.rewards,
+                values,
+                next_values,
+                buffer.terminated,
+                buffer.truncated,
+                config.gamma,
+                config.gae_lambda,
+                config.bootstrap_truncation,
+            )
+            advantages = self._standardize(advantages)  # (T, E, G)
 
         # 2. The scheme's TRPO step.
-        step, entropy = self._trpo_update(buffer, advantages, batch.carry)
+        with timing.section("update/policy_step"):
+            step, entropy = self._trpo_update(buffer, advantages, batch.carry)
 
         # 3. Refit the baseline on discounted reward-to-go.  The buffer's end is no episode
         # end: episodes still running there continue from V(last_obs), as in GAE.
-        returns = discounted_returns(
-            view.rewards,
-            buffer.terminated,
-            buffer.truncated,
-            config.gamma,
-            tail_values=next_values[-1],
-        )
-        baseline_mse = self.baseline.fit(obs_rows, t_rows, flat(returns))
+        with timing.section("update/baseline_fit"):
+            returns = discounted_returns(
+                view.rewards,
+                buffer.terminated,
+                buffer.truncated,
+                config.gamma,
+                tail_values=next_values[-1],
+            )
+            baseline_mse = self.baseline.fit(obs_rows, t_rows, flat(returns))
         return {**step, "entropy": entropy, "baseline_mse": baseline_mse}
 
     def _standardize(self, advantages: np.ndarray) -> np.ndarray:
@@ -262,8 +289,10 @@ class TRPOLearner:
         actions = torch.from_numpy(buffer.actions.reshape(*lead, A, *buffer.action_shape))
         old_log_probs = torch.from_numpy(buffer.log_probs.reshape(*lead, A))
         adv = torch.from_numpy(advantages.astype(np.float32))
-        with torch.no_grad():
-            entropy = per_agent(policy, batch).entropy().mean().item()
+        with torch.no_grad():  # π_old: its entropy, and the step's reference (one pass)
+            old_dist = per_agent(policy, batch)
+            entropy = old_dist.entropy().mean().item()
+        subsample = self._subsample_sequences if policy.recurrent else self._subsample_rows
 
         if scheme == "concurrent":
             step = grouped_trpo_step(
@@ -289,15 +318,48 @@ class TRPOLearner:
                 return Independent(per_agent(net, b), 1)
 
             step_adv, step_old = adv.reshape(lead), old_log_probs.sum(dim=-1)
+            step_old_dist: Any = Independent(old_dist, 1)
         else:  # shared: agents are batch rows
             dist_fn, step_adv, step_old = per_agent, adv.reshape(*lead, A), old_log_probs
-        step = trpo_step(policy, dist_fn, batch, actions, step_adv, step_old, self.step_config)
+            step_old_dist = old_dist
+        step = trpo_step(
+            policy,
+            dist_fn,
+            batch,
+            actions,
+            step_adv,
+            step_old,
+            self.step_config,
+            subsample_fn=subsample,
+            old_dist=step_old_dist,
+        )
         return {
             "kl": step["kl"],
             "surrogate_improvement": step["improvement"],
             "line_search": step["status"],
             "backtracks": step["backtracks"],
         }, entropy
+
+    def _subsample_rows(self, batch: torch.Tensor, fraction: float) -> torch.Tensor:
+        """``--cg-subsample``: a random share of the (T * E) step rows, every agent of each."""
+        n = batch.shape[0]
+        keep = max(1, round(fraction * n))
+        rows = torch.randperm(n, generator=self._subsample_generator)[:keep]
+        return batch[rows.sort().values]
+
+    def _subsample_sequences(
+        self, batch: dict[str, torch.Tensor], fraction: float
+    ) -> dict[str, torch.Tensor]:
+        """``--cg-subsample`` for recurrent policies: whole sequences of a share of the envs."""
+        n = batch["obs"].shape[1]
+        keep = max(1, round(fraction * n))
+        envs = torch.randperm(n, generator=self._subsample_generator)[:keep].sort().values
+        return {
+            "obs": batch["obs"][:, envs],
+            "prev_actions": batch["prev_actions"][:, envs],
+            "starts": batch["starts"][:, envs],
+            "initial_state": batch["initial_state"][envs],
+        }
 
 
 def _sequence_batch(

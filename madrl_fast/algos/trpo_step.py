@@ -35,6 +35,7 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Distribution, kl_divergence
 
+from madrl_fast import timing
 from madrl_fast.nets import flat_grad, flat_params, set_flat_params
 
 DistFn = Callable[[nn.Module, Any], Distribution]
@@ -159,6 +160,8 @@ def make_fisher_vector_product(
     batch: Any,
     config: TRPOStepConfig,
     mask: Tensor | None = None,
+    old_dist: Distribution | None = None,
+    dist: Distribution | None = None,
 ) -> Callable[[Tensor], Tensor]:
     """Returns v (P,) -> F v + damping·v at the policy's current parameters θ_old.
 
@@ -173,18 +176,25 @@ def make_fisher_vector_product(
     held fixed; ε = fd_epsilon · (1 + ‖θ_old‖) / ‖v‖, i.e. the probe lies at a distance relative
     to the parameters' size (a step of fixed absolute size drowns in float32 round-off).  Each call
     runs ``dist_fn`` once and leaves the parameters exactly at θ_old.
+
+    ``old_dist`` (π_old on ``batch``, computed without grad) and ``dist`` (``dist_fn(policy,
+    batch)`` at θ_old with its graph) may be handed in by a caller that has them already: the
+    same values, one forward pass fewer each.
     """
     params = [p for p in policy.parameters() if p.requires_grad]
     damping = config.cg_damping
-    with torch.no_grad():
-        old_dist = dist_fn(policy, batch)
+    if old_dist is None:
+        with torch.no_grad():
+            old_dist = dist_fn(policy, batch)
 
-    def kl_grad(create_graph: bool) -> Tensor:
-        kl = _mean_kl(old_dist, dist_fn(policy, batch), mask)
+    def kl_grad(create_graph: bool, current: Distribution | None = None) -> Tensor:
+        current = dist_fn(policy, batch) if current is None else current
+        kl = _mean_kl(old_dist, current, mask)
         return flat_grad(kl, params, create_graph=create_graph)  # (P,)
 
     if config.fvp == "autograd":
-        grad_kl = kl_grad(create_graph=True)  # (P,), differentiable w.r.t. θ
+        grad_kl = kl_grad(create_graph=True, current=dist)  # (P,), differentiable w.r.t. θ
+        del dist
 
         def autograd_fvp(v: Tensor) -> Tensor:
             Fv = flat_grad(torch.dot(grad_kl, v.detach()), params, retain_graph=True)
@@ -266,6 +276,7 @@ def trpo_step(
     config: TRPOStepConfig,
     mask: Tensor | None = None,
     subsample_fn: SubsampleFn | None = None,
+    old_dist: Distribution | None = None,
 ) -> dict:
     """One TRPO update of ``policy``'s trainable parameters, in place.
 
@@ -281,6 +292,12 @@ def trpo_step(
         subsample_fn: ``subsample_fn(batch, fraction)`` returns the part of the batch used for
             Fisher-vector products when ``config.fvp_subsample < 1``; with a ``mask`` it returns
             ``(sub_batch, sub_mask)``.  Without it the whole batch is used.
+        old_dist: ``dist_fn(policy, batch)`` at θ_old without grad, when the caller has it
+            (it is computed here otherwise).
+
+    One forward pass with grad serves both the policy gradient and, on the whole batch, the
+    KL whose Hessian the Fisher-vector products differentiate (each section of the step is timed
+    into ``madrl_fast.timing``: ``update/gradient``, ``update/fvp_cg``, ``update/line_search``).
 
     Returns:
         Diagnostics (Python scalars): ``surrogate_before``, ``surrogate_after``, ``improvement``
@@ -298,14 +315,26 @@ def trpo_step(
     old_log_probs = old_log_probs.detach()
     theta_old = flat_params(params)  # (P,)
 
-    with torch.no_grad():
-        old_dist = dist_fn(policy, batch)
+    section = timing.section
+    gradient = section("update/gradient")
+    gradient.__enter__()
+    if old_dist is None:
+        with torch.no_grad():
+            old_dist = dist_fn(policy, batch)
     _check_shapes(old_dist, actions, advantages=advantages, old_log_probs=old_log_probs, mask=mask)
 
-    # 1. Policy gradient g = ∇L(θ_old).
-    surrogate = _surrogate(dist_fn(policy, batch), actions, advantages, old_log_probs, mask)
-    g = flat_grad(surrogate, params)  # (P,)
+    # 1. Policy gradient g = ∇L(θ_old).  The forward pass's graph is kept for the KL below
+    # (when the products use the whole batch by double backprop).
+    subsampled = subsample_fn is not None and config.fvp_subsample < 1.0
+    share = config.fvp == "autograd" and not subsampled
+    dist = dist_fn(policy, batch)
+    surrogate = _surrogate(dist, actions, advantages, old_log_probs, mask)
+    g = flat_grad(surrogate, params, retain_graph=share)  # (P,)
+    if not share:
+        del dist
+        dist = None
     surrogate_before = surrogate.item()
+    gradient.__exit__(None, None, None)
     grad_norm = g.norm().item()
     info: dict[str, Any] = {
         "surrogate_before": surrogate_before,
@@ -327,16 +356,21 @@ def trpo_step(
 
     # 2. Natural-gradient direction s ≈ F⁻¹ g.  CG runs on the unit vector g/‖g‖ so that its
     # absolute tolerance means the same for any gradient size; β rescales the step anyway.
-    fvp_batch, fvp_mask = batch, mask
-    if subsample_fn is not None and config.fvp_subsample < 1.0:
+    cg = section("update/fvp_cg")
+    cg.__enter__()
+    if subsampled:
         sub = subsample_fn(batch, config.fvp_subsample)
         fvp_batch, fvp_mask = sub if mask is not None else (sub, None)
-    fvp = make_fisher_vector_product(policy, dist_fn, fvp_batch, config, fvp_mask)
+        fvp = make_fisher_vector_product(policy, dist_fn, fvp_batch, config, fvp_mask)
+    else:
+        fvp = make_fisher_vector_product(policy, dist_fn, batch, config, mask, old_dist, dist)
+    del dist
     s = conjugate_gradient(fvp, g / grad_norm, config.cg_iters)  # (P,)
 
     # 3. Full step on the boundary of the quadratic trust region: ½ (βs)ᵀ F (βs) = Δ.
     sFs = torch.dot(s, fvp(s)).item()
     del fvp  # frees the double-backprop graph before the line search
+    cg.__exit__(None, None, None)
     if not (math.isfinite(sFs) and sFs > 0.0):
         return {**info, "status": "non_finite_step"}
     full_step = math.sqrt(2.0 * config.max_kl / sFs) * s  # (P,)
@@ -346,6 +380,43 @@ def trpo_step(
     info["expected_improvement"] = expected_improvement
 
     # 4. Backtracking line search from the full step.
+    with section("update/line_search"):
+        return _line_search(
+            policy,
+            dist_fn,
+            batch,
+            old_dist,
+            actions,
+            advantages,
+            old_log_probs,
+            mask,
+            config,
+            params,
+            theta_old,
+            full_step,
+            surrogate_before,
+            info,
+        )
+
+
+def _line_search(
+    policy: nn.Module,
+    dist_fn: DistFn,
+    batch: Any,
+    old_dist: Distribution,
+    actions: Tensor,
+    advantages: Tensor,
+    old_log_probs: Tensor,
+    mask: Tensor | None,
+    config: TRPOStepConfig,
+    params: list[Tensor],
+    theta_old: Tensor,
+    full_step: Tensor,
+    surrogate_before: float,
+    info: dict[str, Any],
+) -> dict:
+    """``trpo_step``'s step 4: the first of the shrinking steps that improves the surrogate
+    within the trust region, or θ_old restored."""
     for backtracks in range(config.max_backtracks + 1):
         step = config.backtrack_ratio**backtracks * full_step
         set_flat_params(params, theta_old + step)
