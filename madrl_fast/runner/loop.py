@@ -45,6 +45,7 @@ from typing import Any
 import torch
 from torch.utils.tensorboard import SummaryWriter
 
+from madrl_fast import timing
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, SourceContext, learner_class
 from madrl_fast.curriculum import DirichletSchedule
 from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all
@@ -379,8 +380,10 @@ class Session:
                     stop_reason = "curriculum_done"
                     break
                 t_start = time.perf_counter()
-                batch = source.collect(self.steps)
-                learned = learner.update(batch)
+                with timing.section("sample"):
+                    batch = source.collect(self.steps)
+                with timing.section("update"):
+                    learned = learner.update(batch)
                 self.iteration += 1
                 self.agent_steps += batch.agent_steps
                 loop_s = time.perf_counter() - t_start
@@ -398,15 +401,19 @@ class Session:
                 # The row first, durably when a checkpoint follows: every iteration a checkpoint
                 # covers has its row, whenever a kill strikes (resume drops the rows past it).
                 save = self.iteration % run.checkpoint_every == 0 or self.iteration == limit
-                metrics.append(row, sync=save)
+                with timing.section("logging"):
+                    metrics.append(row, sync=save)
                 if save:
                     t_save = time.perf_counter()
-                    self._checkpoint(self.wall_time)  # its clock excludes its own write
+                    with timing.section("checkpoint"):
+                        self._checkpoint(self.wall_time)  # its clock excludes its own write
                     saved_at = self.iteration
                     self.wall_time += time.perf_counter() - t_save
-                log_scalars(writer, row)
-                last_iteration_s = loop_s
-                progress.update(row, batch.global_returns, loop_s)
+                with timing.section("logging"):
+                    log_scalars(writer, row)
+                    last_iteration_s = loop_s
+                    progress.update(row, batch.global_returns, loop_s)
+                timing.iteration_done()  # the breakdown's record of this iteration
         except KeyboardInterrupt:
             # A second signal: the iteration in flight is abandoned (its half-made state is
             # not saved); the last checkpoint stands and a resume continues from it.
