@@ -41,6 +41,7 @@ from typing import Any, ClassVar
 import torch
 from torch import nn
 
+from madrl_fast import timing
 from madrl_fast.actors import TorchActor
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, is_int
 from madrl_fast.replay import ReplayBuffer, ReplaySample
@@ -197,7 +198,8 @@ class OffPolicyLearner:
         start = time.perf_counter()
         config, buffer = self.config, batch.buffer
         exploration = self._exploration_metrics()
-        self.replay.add_rollout(buffer)
+        with timing.section("update/replay_append"):
+            self.replay.add_rollout(buffer)
         self.env_steps += buffer.T * buffer.num_envs
         n_updates = 0
         if self.learning():
@@ -205,8 +207,12 @@ class OffPolicyLearner:
             n_updates = int(self._update_credit)
             self._update_credit -= n_updates
         sums: dict[str, torch.Tensor] = {}
+        section = timing.section
         for _ in range(n_updates):
-            stats = self._gradient_step(self.replay.sample(config.batch_size))
+            with section("update/replay_sample"):
+                sample = self.replay.sample(config.batch_size)
+            with section("update/gradient_step"):
+                stats = self._gradient_step(sample)
             self.gradient_steps += 1
             for key, value in stats.items():
                 sums[key] = sums[key] + value if key in sums else value

@@ -296,8 +296,8 @@ def trpo_step(
             (it is computed here otherwise).
 
     One forward pass with grad serves both the policy gradient and, on the whole batch, the
-    KL whose Hessian the Fisher-vector products differentiate (each section of the step is timed
-    into ``madrl_fast.timing``: ``update/gradient``, ``update/fvp_cg``, ``update/line_search``).
+    KL whose Hessian the Fisher-vector products differentiate.  The stages are timed into
+    ``madrl_fast.timing`` as ``update/policy_step/`` ``gradient``, ``fvp_cg`` and ``line_search``.
 
     Returns:
         Diagnostics (Python scalars): ``surrogate_before``, ``surrogate_after``, ``improvement``
@@ -316,7 +316,7 @@ def trpo_step(
     theta_old = flat_params(params)  # (P,)
 
     section = timing.section
-    gradient = section("update/gradient")
+    gradient = section("update/policy_step/gradient")
     gradient.__enter__()
     if old_dist is None:
         with torch.no_grad():
@@ -356,7 +356,7 @@ def trpo_step(
 
     # 2. Natural-gradient direction s ≈ F⁻¹ g.  CG runs on the unit vector g/‖g‖ so that its
     # absolute tolerance means the same for any gradient size; β rescales the step anyway.
-    cg = section("update/fvp_cg")
+    cg = section("update/policy_step/fvp_cg")
     cg.__enter__()
     if subsampled:
         sub = subsample_fn(batch, config.fvp_subsample)
@@ -380,7 +380,7 @@ def trpo_step(
     info["expected_improvement"] = expected_improvement
 
     # 4. Backtracking line search from the full step.
-    with section("update/line_search"):
+    with section("update/policy_step/line_search"):
         return _line_search(
             policy,
             dist_fn,

@@ -10,6 +10,8 @@ Speed targets are shown by this command, never asserted by timed tests.  Usage::
     python -m madrl_fast.bench multiant                     # + env vs bare mujoco.batch.Batch
                                                             #   and a per-env MjData loop
     python -m madrl_fast.bench multiwalker --vs-pettingzoo  # + multiwalker_v9, kernel profile
+    python -m madrl_fast.bench train --algo trpo --env pursuit   # the whole training loop and
+                                                            #   its breakdown (bench.train)
 
 Measurements (all actions are pre-drawn before timing; warm-up steps are not timed):
 
@@ -45,7 +47,8 @@ hooks), ``TaskSpec.pettingzoo`` (the counterpart) and ``TaskSpec.presets``.  Mod
 * :mod:`~madrl_fast.bench.measure`: the timings of our envs and of a PettingZoo env;
 * :mod:`~madrl_fast.bench.counterpart`: building and timing the PettingZoo counterpart;
 * :mod:`~madrl_fast.bench.report`: every printed line;
-* :mod:`~madrl_fast.bench.profiles`, :mod:`~madrl_fast.bench.multiant`: the tasks' hooks.
+* :mod:`~madrl_fast.bench.profiles`, :mod:`~madrl_fast.bench.multiant`: the tasks' hooks;
+* :mod:`~madrl_fast.bench.train`: the training loop's throughput and breakdown (``train``).
 
 ``run(argv)`` returns every result as a dict.  Importing this package imports neither torch nor
 MuJoCo (only Multi-Ant's physics comparison does, when it runs).

@@ -187,7 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     """One flag per :class:`BenchOptions` field, in ``--help`` groups (unset flags are absent)."""
     parser = argparse.ArgumentParser(
         prog="python -m madrl_fast.bench",
-        description="Benchmark madrl_fast's batched envs (and compare with PettingZoo).",
+        description="Benchmark madrl_fast's batched envs (and compare with PettingZoo). "
+        "The training loop's benchmark: python -m madrl_fast.bench train --help.",
         argument_default=argparse.SUPPRESS,  # absent flags stay unset (None in BenchOptions)
     )
     groups: dict[str, argparse._ArgumentGroup] = {}
@@ -224,9 +225,13 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def parse_args(argv: list[str] | None = None) -> BenchOptions:
+def parse_args(argv: list[str] | None = None) -> Any:
     """Command-line arguments -> :class:`BenchOptions` (argparse exits with a message on
-    errors, status 2)."""
+    errors, status 2); ``train ...`` -> the namespace of :mod:`madrl_fast.bench.train`."""
+    if argv and argv[0] == "train":
+        from madrl_fast.bench import train
+
+        return train.parse_args(argv[1:])
     parser = build_parser()
     given = vars(parser.parse_args(argv))
     paths = {k.partition(".")[2]: given.pop(k) for k in list(given) if k.startswith("pz_path.")}
@@ -305,7 +310,13 @@ def benchmark(options: BenchOptions) -> dict[str, Any]:
 
 
 def run(argv: list[str] | None = None) -> dict[str, Any]:
-    """Runs the benchmark for ``argv`` (default ``sys.argv[1:]``) and returns every result."""
+    """Runs the benchmark for ``argv`` (default ``sys.argv[1:]``) and returns every result;
+    ``train ...`` runs the training-loop benchmark (:mod:`madrl_fast.bench.train`)."""
+    argv = sys.argv[1:] if argv is None else argv
+    if argv and argv[0] == "train":
+        from madrl_fast.bench import train
+
+        return train.main(argv[1:])
     return benchmark(parse_args(argv))
 
 
