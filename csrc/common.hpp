@@ -377,8 +377,8 @@ class Batch {
   using Shared = typename World::Shared;
 
   // `config` has passed ValidateBatchConfig and World::ValidateConfig.  Every env is seeded from
-  // (config.seed, index) and starts its first episode (create() has no obs buffer: the first
-  // observation is dropped).
+  // (config.seed, config.first_env + index) and starts its first episode (create() has no obs
+  // buffer: the first observation is dropped).
   template <typename... Extra>
   explicit Batch(const Config& config, Extra... extra)
       : cfg_(config),
@@ -394,7 +394,7 @@ class Batch {
     }
     std::vector<float> scratch(RowFloats(1));
     for (int e = 0; e < cfg_.num_envs; ++e) {
-      world(e).Seed(cfg_.seed, static_cast<uint64_t>(e));
+      world(e).Seed(cfg_.seed, cfg_.first_env + static_cast<uint64_t>(e));
       world(e).Reset(scratch.data());
     }
   }
@@ -428,14 +428,15 @@ class Batch {
                                        "), leaving the envs in an unspecified state: reset first");
   }
 
-  // Starts a new episode in every env and writes obs; reseed re-seeds env e from (seed, e).
+  // Starts a new episode in every env and writes obs; reseed re-seeds env e from
+  // (seed, first_env + e).
   // The only way back from a failure part-way (RequireIntact): a complete reset clears it.
   void Reset(bool reseed, uint64_t seed, float* obs) {
     RequireNotNull(obs, "obs");
     Moving([&] {
       pool_.Run(num_envs(), [&](int begin, int end) {
         for (int e = begin; e < end; ++e) {
-          if (reseed) world(e).Seed(seed, static_cast<uint64_t>(e));
+          if (reseed) world(e).Seed(seed, cfg_.first_env + static_cast<uint64_t>(e));
           StartEpisode(e, Rows(obs, e));
         }
       });

@@ -21,7 +21,8 @@
  *   MADRL_ERR_BUSY at once without touching it (dims reads only the immutable config and claims
  *   nothing; destroy waits for a call in progress to return).  `num_threads` > 1 makes a handle
  *   split its envs over its own worker threads; results are identical for every thread count
- *   because each env draws only from its own RNG, seeded from (seed, env index).
+ *   because each env draws only from its own RNG, seeded from (seed, first_env + env index)
+ *   (first_env lets a handle hold envs first_env... of a larger run, e.g. one Ray worker's).
  * - Failures: a step or reset checks its whole input before any env moves, so an argument
  *   error leaves every env as it was.  An error that arises while the envs move (only
  *   MADRL_ERR_ALLOC or MADRL_ERR_INTERNAL can) leaves them part-way; the handle then refuses
@@ -55,7 +56,7 @@ extern "C" {
 #endif
 
 // BEGIN_CDEF
-#define MADRL_ABI_VERSION 3
+#define MADRL_ABI_VERSION 4
 
 #define MADRL_OK 0
 #define MADRL_ERR_ARG 1
@@ -90,6 +91,7 @@ typedef struct MadrlPursuitConfig {
   int32_t num_envs;
   int32_t num_threads;
   uint64_t seed;
+  uint64_t first_env; /* global index of env 0: env e draws from (seed, first_env + e) */
   int32_t x_size;
   int32_t y_size;
   int32_t n_pursuers;
@@ -160,7 +162,8 @@ typedef struct MadrlPursuit MadrlPursuit;
 int32_t madrl_pursuit_create(const MadrlPursuitConfig* config, const int8_t* user_map,
                              MadrlPursuit** out);
 int32_t madrl_pursuit_dims(const MadrlPursuit* env, MadrlPursuitDims* out);
-/* Resets every env and writes obs.  reseed != 0 re-seeds each env's RNG from (seed, index). */
+/* Resets every env and writes obs.  reseed != 0 re-seeds each env's RNG from
+   (seed, first_env + index). */
 int32_t madrl_pursuit_reset(MadrlPursuit* env, int32_t reseed, uint64_t seed, float* obs);
 /* actions: int32[N] in 0..4.  evader_actions: int32[num_envs * n_evaders] in 0..4 when the
  * config has external_evaders (entries of caught evaders are ignored), else NULL. */
@@ -183,6 +186,7 @@ typedef struct MadrlWaterworldConfig {
   int32_t num_envs;
   int32_t num_threads;
   uint64_t seed;
+  uint64_t first_env; /* global index of env 0: env e draws from (seed, first_env + e) */
   int32_t n_pursuers;
   int32_t n_evaders;
   int32_t n_poison;
@@ -278,6 +282,7 @@ typedef struct MadrlMultiwalkerConfig {
   int32_t num_envs;
   int32_t num_threads;
   uint64_t seed;
+  uint64_t first_env; /* global index of env 0: env e draws from (seed, first_env + e) */
   int32_t n_walkers;
   int32_t terrain_length; /* terrain points; 0 = REF's int(200 * n_walkers / 8) */
   int32_t max_cycles;

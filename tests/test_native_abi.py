@@ -13,7 +13,7 @@ from madrl_fast._native import ffi, lib
 from madrl_fast.envs.base import config_struct
 from madrl_fast.envs.pursuit import PursuitConfig, to_struct
 
-RUNTIME_FIELDS = {"num_envs", "num_threads", "seed"}
+RUNTIME_FIELDS = {"num_envs", "num_threads", "seed", "first_env"}
 # Every registered task with a C++ kernel: madrl_<kernel>_* and Madrl<Kernel>* in madrl.h.
 NATIVE_KERNELS = [spec.native_kernel for spec in registry.TASKS.values() if spec.native_kernel]
 
@@ -62,12 +62,12 @@ class _PartialPursuitConfig:
 
 def test_config_struct_names_the_fields_without_a_twin() -> None:
     cfg, ctype = PursuitConfig(), "MadrlPursuitConfig *"
-    runtime = dict(num_envs=1, num_threads=1, seed=0)
+    runtime = dict(num_envs=1, num_threads=1, seed=0, first_env=0)
     with pytest.raises(TypeError, match=r"without a Python twin: \[.*'n_pursuers'") as info:
         config_struct(ctype, _PartialPursuitConfig(), {}, **runtime)
     assert "without a C twin: ['not_in_c']" in str(info.value)
     with pytest.raises(TypeError, match=r"without a Python twin: \['seed'\]"):
-        config_struct(ctype, cfg, {}, num_envs=1, num_threads=1)
+        config_struct(ctype, cfg, {}, num_envs=1, num_threads=1, first_env=0)
     with pytest.raises(TypeError, match=r"without a C twin: \['threads'\]"):
         config_struct(ctype, cfg, {}, **runtime, threads=2)
     with pytest.raises(TypeError, match=r"the config lacks: \['no_such_option'\]"):

@@ -85,11 +85,13 @@ def check_int(name: str, value: Any, low: int, high: int = 2**31 - 1) -> None:
         raise ValueError(f"{name} must be in [{low}, {high}], got {value}")
 
 
-def check_runtime(num_envs: Any, num_threads: Any, seed: Any) -> None:
-    """Validates the constructor arguments every vectorised env takes."""
+def check_runtime(num_envs: Any, num_threads: Any, seed: Any, first_env: Any = 0) -> None:
+    """Validates the constructor arguments every vectorised env takes (``first_env``: the global
+    index of env 0, whose random stream is keyed by ``(seed, first_env + e)``)."""
     check_int("num_envs", num_envs, 1, 2**20)
     check_int("num_threads", num_threads, 1, 256)
     check_int("seed", seed, 0, 2**64 - 1)
+    check_int("first_env", first_env, 0, 2**40)
 
 
 def check_float(name: str, value: Any, low: float = -np.inf, high: float = np.inf) -> None:

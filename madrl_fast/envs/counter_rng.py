@@ -32,11 +32,12 @@ def mix64(z: np.ndarray) -> np.ndarray:
 
 
 class CounterRng:
-    """Independent uniform and normal streams for ``num_envs`` envs, keyed by ``(seed, env)``."""
+    """Independent uniform and normal streams for ``num_envs`` envs, keyed by ``(seed, env)``
+    with ``env = first_env + row`` (a slice of a larger run's envs draws as they would there)."""
 
-    def __init__(self, num_envs: int, seed: int) -> None:
+    def __init__(self, num_envs: int, seed: int, first_env: int = 0) -> None:
         self.num_envs = num_envs
-        self._env_mix = mix64(np.arange(num_envs, dtype=np.uint64))
+        self._env_mix = mix64(np.arange(first_env, first_env + num_envs, dtype=np.uint64))
         self._offsets = np.zeros(0, np.uint64)  # (j + 1)·G, grown on demand
         self.seed(seed)
 

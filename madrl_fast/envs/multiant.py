@@ -220,11 +220,13 @@ class MultiAntEnv(VecEnv):
         seed: int = 0,
         num_threads: int = 1,
         preset: str = "paper",
+        first_env: int = 0,
         **options: Any,
     ) -> None:
         super().__init__()
         self._closed = True  # until everything exists
-        check_runtime(num_envs, num_threads, seed)
+        check_runtime(num_envs, num_threads, seed, first_env)
+        self.first_env = first_env
         self.config = cfg = resolve_config(preset, **options)
         self.preset = preset
         self.num_envs, self.num_agents, self.num_threads = num_envs, cfg.n_legs, num_threads
@@ -238,12 +240,14 @@ class MultiAntEnv(VecEnv):
         self._bind()
         self._allocate()
         self._renderer = None  # an AntRenderer, made by the first render()
-        self._rng = CounterRng(num_envs, seed)
+        self._rng = CounterRng(num_envs, seed, first_env)
         self._closed = False
         self._reset_rows(np.arange(num_envs))
         self._ctor = dict(
             num_envs=num_envs, seed=seed, num_threads=num_threads, preset=preset, **options
         )
+        if first_env:  # envs first_env... of a larger run (a Ray worker's share)
+            self._ctor["first_env"] = first_env
 
     # -- setup ---------------------------------------------------------------------------------
     def _bind(self) -> None:

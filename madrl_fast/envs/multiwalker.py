@@ -225,10 +225,18 @@ def resolve_config(preset: str = "paper", **options: Any) -> MultiwalkerConfig:
     return cfg
 
 
-def to_struct(cfg: MultiwalkerConfig, num_envs: int, num_threads: int, seed: int):
+def to_struct(
+    cfg: MultiwalkerConfig, num_envs: int, num_threads: int, seed: int, first_env: int = 0
+):
     """The C config struct for a validated config."""
     return config_struct(
-        "MadrlMultiwalkerConfig *", cfg, {}, num_envs=num_envs, num_threads=num_threads, seed=seed
+        "MadrlMultiwalkerConfig *",
+        cfg,
+        {},
+        num_envs=num_envs,
+        num_threads=num_threads,
+        seed=seed,
+        first_env=first_env,
     )
 
 

@@ -28,18 +28,21 @@ class NativeVecEnv(VecEnv):
         seed: int = 0,
         num_threads: int = 1,
         preset: str = "paper",
+        first_env: int = 0,
         **options: Any,
     ) -> None:
         super().__init__()
         self._closed = True  # until the handle exists: close() and __del__ have nothing to free
-        check_runtime(num_envs, num_threads, seed)
+        check_runtime(num_envs, num_threads, seed, first_env)
         ctor = dict(num_envs=num_envs, seed=seed, num_threads=num_threads, preset=preset)
+        if first_env:  # envs first_env... of a larger run (a Ray worker's share)
+            ctor["first_env"] = first_env
         ctor.update(options)  # before _resolve, which may take options out
         cfg, create_args = self._resolve(preset, options)
         self.config, self.preset = cfg, preset
         self.num_envs, self.num_agents = num_envs, self._n_agents(cfg)
-        self.num_threads = num_threads
-        self._open(self._to_struct(cfg, num_envs, num_threads, seed), *create_args)
+        self.num_threads, self.first_env = num_threads, first_env
+        self._open(self._to_struct(cfg, num_envs, num_threads, seed, first_env), *create_args)
         self._setup(cfg)
         self._ctor = ctor
 
@@ -53,7 +56,7 @@ class NativeVecEnv(VecEnv):
         raise NotImplementedError
 
     @staticmethod
-    def _to_struct(cfg: Any, num_envs: int, num_threads: int, seed: int) -> Any:
+    def _to_struct(cfg: Any, num_envs: int, num_threads: int, seed: int, first_env: int) -> Any:
         """The kernel's config struct."""
         raise NotImplementedError
 

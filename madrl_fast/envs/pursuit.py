@@ -283,10 +283,16 @@ def pettingzoo_kwargs(cfg: PursuitConfig) -> dict[str, Any]:
     return kwargs
 
 
-def to_struct(cfg: PursuitConfig, num_envs: int, num_threads: int, seed: int):
+def to_struct(cfg: PursuitConfig, num_envs: int, num_threads: int, seed: int, first_env: int = 0):
     """The C config struct for a validated config."""
     return config_struct(
-        "MadrlPursuitConfig *", cfg, _ENUMS, num_envs=num_envs, num_threads=num_threads, seed=seed
+        "MadrlPursuitConfig *",
+        cfg,
+        _ENUMS,
+        num_envs=num_envs,
+        num_threads=num_threads,
+        seed=seed,
+        first_env=first_env,
     )
 
 
