@@ -22,10 +22,13 @@ class EpisodeStats:
         self.global_returns: list[float] = []
         self.local_returns: list[float] = []
         self.returns: list[float] = []
+        self.ends: list[tuple[int, int]] = []
+        """(step, env) of each episode, in the lists' order (sources that merge several)."""
 
     def __call__(self, t: int, info: dict[str, Any]) -> None:
         done = info["_episode"]  # (E,) bool; info arrays are views valid only now
         if done.any():
+            self.ends += [(t, int(e)) for e in np.flatnonzero(done)]
             episode = info["episode"]
             self.global_returns += episode["global_return"][done].tolist()
             self.local_returns += episode["local_return"][done].mean(axis=1).tolist()
@@ -64,6 +67,8 @@ class Batch:
     """The team return of each episode that ended in the batch, in the order they ended."""
     source_metrics: dict[str, Any] = field(default_factory=dict)
     """Columns the source adds to the iteration's metrics row (its ``metric_fields``)."""
+    episode_stats: EpisodeStats | None = None
+    """The per-episode values behind ``episodes`` (a source merging workers' batches)."""
 
     @property
     def agent_steps(self) -> int:

@@ -96,7 +96,8 @@ class LocalSource:
         self._time_offset = next_time_offset(t_index, buffer.terminated, buffer.truncated)
         self.batches += 1
         stats = hook.stats
-        return Batch(buffer, t_index, carry, stats.row(), sample_s, stats.global_returns)
+        row, returns = stats.row(), stats.global_returns
+        return Batch(buffer, t_index, carry, row, sample_s, returns, episode_stats=stats)
 
     def state_dict(self) -> dict[str, Any]:
         # The batch number of the seeded reset the replay starts from; on a multiple of
