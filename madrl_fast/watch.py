@@ -28,7 +28,7 @@ import numpy as np
 import madrl_fast as mf
 from madrl_fast import registry
 from madrl_fast.heuristics import NoHeuristicError, RandomPolicy, make_policy
-from madrl_fast.runner.cli import parse_env_option
+from madrl_fast.runner.cli import add_env_option
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
 
@@ -134,14 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     who.add_argument("--random", action="store_true", help="play uniformly random actions")
     parser.add_argument("--env", choices=mf.tasks(), help="task (with --heuristic or --random)")
     parser.add_argument("--preset", help="task preset (with --heuristic or --random)")
-    parser.add_argument(
-        "--env-option",
-        dest="env_options",
-        action="append",
-        type=parse_env_option,
+    add_env_option(
+        parser,
+        "env option (with --heuristic or --random; VALUE read by literal_eval). Repeatable.",
         default=[],
-        metavar="KEY=VALUE",
-        help="env option (with --heuristic or --random; VALUE read by literal_eval). Repeatable.",
     )
     parser.add_argument("--episodes", type=int, default=1, help="episodes to play (default 1)")
     parser.add_argument("--seed", type=int, default=0, help="env reset seed (default 0)")

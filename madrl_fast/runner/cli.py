@@ -59,6 +59,20 @@ def parse_env_option(text: str) -> tuple[str, Any]:
         return key, value  # bare words such as map_kind=complex
 
 
+def add_env_option(parser: Any, help_text: str, **default: Any) -> None:
+    """The repeatable ``--env-option KEY=VALUE`` flag (into ``env_options``: a list of pairs);
+    ``default=`` when given (the train CLI leaves it to its parser's suppressed defaults)."""
+    parser.add_argument(
+        "--env-option",
+        dest="env_options",
+        action="append",
+        type=parse_env_option,
+        metavar="KEY=VALUE",
+        help=help_text,
+        **default,
+    )
+
+
 def _scalar_type(hint: Any) -> Any:
     """``X | None`` -> X; other hints unchanged."""
     args = [a for a in typing.get_args(hint) if a is not type(None)]
@@ -111,14 +125,7 @@ def _add_flag(group: Any, name: str, hint: Any, help_text: str, doc: str) -> Non
     origin = typing.get_origin(hint)
     names = (flag, *ALIASES.get(name, ()))
     if name == "env_options":
-        group.add_argument(
-            "--env-option",
-            dest="env_options",
-            action="append",
-            type=parse_env_option,
-            metavar="KEY=VALUE",
-            help=f"{doc} Repeatable.",
-        )
+        add_env_option(group, f"{doc} Repeatable.")
     elif name == "algo":
         group.add_argument(flag, choices=sorted(ALGOS), help=help_text)
     elif hint is bool:

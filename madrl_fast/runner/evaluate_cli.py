@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from madrl_fast.evaluate import format_table
-from madrl_fast.runner.cli import parse_env_option
+from madrl_fast.runner.cli import add_env_option
 from madrl_fast.runner.config import RunConfig
 from madrl_fast.runner.files import check_writable_file, write_json
 from madrl_fast.runner.loop import evaluate_learner, load_run
@@ -27,15 +27,11 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--json", default=None, help="default: RUN_DIR/eval_cli.json (its directory must exist)"
     )
-    parser.add_argument(
-        "--env-option",
-        dest="env_options",
-        action="append",
-        type=parse_env_option,
-        default=[],
-        metavar="KEY=VALUE",
-        help="evaluate on the run's task with this env option changed (repeatable), e.g. "
+    add_env_option(
+        parser,
+        "evaluate on the run's task with this env option changed (repeatable), e.g. "
         "n_walkers=10 for a shared policy trained at another count or by a curriculum",
+        default=[],
     )
     return parser
 
