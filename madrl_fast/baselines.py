@@ -84,21 +84,42 @@ class LinearFeatureBaseline:
         self.max_attempts = int(max_attempts)
         self.coeffs: np.ndarray | None = None  # (2 D + 4,) float64 after a successful fit
         self.reg_used: float | None = None  # regulariser of the last successful fit
+        self._kept: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None  # (obs, t, x)
 
     @staticmethod
     def features(obs: np.ndarray, t: np.ndarray) -> np.ndarray:
         """(N, 2 D + 4) float64 design matrix of ``obs[N, *obs_shape]`` at times ``t[N]``."""
-        o = np.clip(_rows(obs).astype(np.float64), -OBS_CLIP, OBS_CLIP)  # (N, D)
-        s = _vector(t, o.shape[0], "t").astype(np.float64)[:, None] / TIME_SCALE  # (N, 1)
-        return np.concatenate([o, o * o, s, s * s, s * s * s, np.ones_like(s)], axis=1)
+        rows = _rows(obs)
+        n, d = rows.shape
+        s = _vector(t, n, "t").astype(np.float64) / TIME_SCALE  # (N,)
+        # Written in place, column block by column block (no temporaries, no concatenation):
+        # the same float64 operations as clip(o), o * o, s, s * s, s * s * s.
+        x = np.empty((n, 2 * d + 4), np.float64)
+        o = x[:, :d]
+        o[...] = rows  # exact: float32 -> float64
+        np.clip(o, -OBS_CLIP, OBS_CLIP, out=o)
+        np.multiply(o, o, out=x[:, d : 2 * d])
+        x[:, 2 * d] = s
+        x[:, 2 * d + 1] = s * s
+        x[:, 2 * d + 2] = s * s * s
+        x[:, 2 * d + 3] = 1.0
+        return x
 
     def fit(self, obs: np.ndarray, t: np.ndarray, returns: np.ndarray) -> float:
         """Solves ``(X^T X + reg I) w = X^T y`` for the rows' features X and returns y.
 
+        The features of the last ``predict(..., keep_features=True)`` are reused when ``obs``
+        and ``t`` are the very arrays it was given (the learner predicts, then fits, the same
+        rows; the arrays must not change in between).
+
         Returns:
             mean squared error of the (possibly kept previous) fit on these rows.
         """
-        x = self.features(obs, t)  # (N, F)
+        kept, self._kept = self._kept, None
+        if kept is not None and kept[0] is obs and kept[1] is t:
+            x = kept[2]
+        else:
+            x = self.features(obs, t)  # (N, F)
         y = _vector(returns, x.shape[0], "returns").astype(np.float64)  # (N,)
         gram, moment = x.T @ x, x.T @ y  # (F, F), (F,)
         eye = np.eye(x.shape[1])
@@ -132,13 +153,20 @@ class LinearFeatureBaseline:
         self.coeffs = None if coeffs is None else coeffs.numpy().astype(np.float64)
         self.reg_used = state["reg_used"]
 
-    def predict(self, obs: np.ndarray, t: np.ndarray) -> np.ndarray:
-        """(N,) float32 values of ``obs[N, *obs_shape]`` at times ``t[N]``; 0 before a fit."""
+    def predict(self, obs: np.ndarray, t: np.ndarray, keep_features: bool = False) -> np.ndarray:
+        """(N,) float32 values of ``obs[N, *obs_shape]`` at times ``t[N]``; 0 before a fit.
+
+        ``keep_features``: hold these rows' features for the next ``fit`` on the same arrays.
+        """
         n = np.shape(obs)[0]
-        if self.coeffs is None:
+        if self.coeffs is None and not keep_features:
             _vector(t, n, "t")
             return np.zeros(n, np.float32)
         x = self.features(obs, t)
+        if keep_features:
+            self._kept = (obs, t, x)
+        if self.coeffs is None:
+            return np.zeros(n, np.float32)
         if x.shape[1] != self.coeffs.shape[0]:
             raise ValueError(
                 f"obs has {(x.shape[1] - 4) // 2} features per row, the baseline was fitted on "

@@ -220,7 +220,11 @@ class TRPOLearner:
         with timing.section("update/advantages"):
             obs_rows = flat(view.obs)  # (T * E * G, *obs_shape)
             t_rows = flat(t_index, G)
-            values = self.baseline.predict(obs_rows, t_rows).reshape(T, E, G)
+            if isinstance(self.baseline, LinearFeatureBaseline):  # the fit reuses its features
+                values = self.baseline.predict(obs_rows, t_rows, keep_features=True)
+            else:
+                values = self.baseline.predict(obs_rows, t_rows)
+            values = values.reshape(T, E, G)
             next_values = bootstrap_values(
                 view, self.baseline.predict, t_index, config.bootstrap_truncation
             )
