@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -11,12 +10,11 @@ import pytest
 import torch
 
 from madrl_fast import train
-from madrl_fast.algos.base import ALGOS, LearnerConfig, learner_class
 from madrl_fast.rollout import RolloutBuffer
 from madrl_fast.runner import RunConfig
 from madrl_fast.runner.metrics import read_metrics
+from madrl_fast.sources.batch import Batch
 
-RUN_FIELDS = {f.name for f in dataclasses.fields(RunConfig)}
 # Columns that depend on the clock, not on the computation.
 TIMING_COLUMNS = {
     "wall_time_s",
@@ -58,13 +56,19 @@ HAND_NEXT = np.array(
 HAND_TERMINATED = np.array([[[0, 0], [0, 0]], [[0, 0], [0, 0]], [[1, 1], [0, 0]]], bool)
 
 
-def configs(config_class: type[LearnerConfig], **settings: Any) -> tuple[RunConfig, Any]:
-    """``RunConfig`` (its ``algo`` the one of ``config_class``) from the run's fields among
-    ``settings``, ``config_class`` from the rest."""
-    algo = next(a for a in ALGOS if learner_class(a).config_class is config_class)
-    run = {"algo": algo} | {k: v for k, v in settings.items() if k in RUN_FIELDS}
-    learner = {k: v for k, v in settings.items() if k not in RUN_FIELDS}
-    return RunConfig(**run), config_class(**learner)
+def batch_of(buffer: RolloutBuffer) -> Batch:
+    """A ``Batch`` around a hand-made rollout (no episode statistics)."""
+    return Batch(buffer, np.zeros((buffer.T, buffer.num_envs), np.int64), None, {}, 0.1, [])
+
+
+def params_of(net: torch.nn.Module) -> list[torch.Tensor]:
+    """Copies of a network's parameters, to compare after an update."""
+    return [p.detach().clone() for p in net.parameters()]
+
+
+def resume_config(run_dir: Path, iterations: int = 4) -> tuple[RunConfig, None]:
+    """The configs that resume the tiny run in ``run_dir`` up to ``iterations``."""
+    return RunConfig(resume=str(run_dir), iterations=iterations, eval_episodes=3), None
 
 
 def run_quiet(config: tuple[RunConfig, Any], capsys: pytest.CaptureFixture) -> dict[str, Any]:

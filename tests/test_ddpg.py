@@ -19,16 +19,18 @@ from madrl_fast.algos.ddpg import Actor, ActorPolicy, DDPGConfig, DDPGLearner, O
 from madrl_fast.evaluate import evaluate_policy
 from madrl_fast.replay import ReplayBuffer
 from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
-from madrl_fast.sources.batch import Batch
 from tests.offpolicy_helpers import (
     HAND_NEXT,
     assert_same_state,
-    configs,
+    batch_of,
     hand_rollout,
     metric_rows,
+    params_of,
+    resume_config,
     run_quiet,
 )
 from tests.probe_env import PROBE_SPEC
+from tests.train_helpers import learner_configs
 
 OBS1 = gym.spaces.Box(0.0, 1000.0, (1,), np.float32)
 BOX1 = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
@@ -39,14 +41,6 @@ def _learner(action_space=BOX1, **overrides) -> DDPGLearner:
     torch.manual_seed(0)
     config = DDPGConfig(**{**SMALL, **overrides})
     return DDPGLearner(config, EnvSpec(OBS1, action_space, 2), seed=0)
-
-
-def _batch(buffer) -> Batch:
-    return Batch(buffer, np.zeros((buffer.T, buffer.num_envs), np.int64), None, {}, 0.1, [])
-
-
-def _params(net: torch.nn.Module) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in net.parameters()]
 
 
 # ------------------------------------------------------------------------------------------------
@@ -104,8 +98,8 @@ def test_td_targets_of_a_rollout_with_termination_truncation_and_final_obs():
 
 def test_soft_target_updates_of_actor_and_critic():
     learner = _learner(tau=0.25, updates_per_step=1 / 3)
-    old = {name: _params(getattr(learner, name)) for name in ("actor_target", "critic_target")}
-    learner.update(_batch(hand_rollout(action_shape=(1,))))  # one gradient step
+    old = {name: params_of(getattr(learner, name)) for name in ("actor_target", "critic_target")}
+    learner.update(batch_of(hand_rollout(action_shape=(1,))))  # one gradient step
     assert learner.gradient_steps == 1
     for target, online in (("actor_target", "actor_net"), ("critic_target", "critic")):
         pairs = zip(getattr(learner, target).parameters(), old[target], strict=True)
@@ -129,7 +123,7 @@ def test_one_gradient_step_moves_the_actor_up_the_critic():
         group["lr"] = 0.0
     before = q_of_mu()
     learner.replay.rng = np.random.default_rng(0)
-    learner.update(_batch(buf))
+    learner.update(batch_of(buf))
     assert q_of_mu() > before
 
 
@@ -201,7 +195,7 @@ def test_learner_actors():
 
 def test_metrics_rows_have_the_declared_fields():
     learner = _learner()
-    row = learner.update(_batch(hand_rollout(action_shape=(1,))))
+    row = learner.update(batch_of(hand_rollout(action_shape=(1,))))
     assert set(row) == set(DDPGLearner.metric_fields)
     assert row["gradient_steps"] == 3 and math.isfinite(row["critic_loss"])
     assert row["noise_sigma"] == 0.3
@@ -210,7 +204,7 @@ def test_metrics_rows_have_the_declared_fields():
 def test_state_dict_restores_networks_targets_optimisers_and_counters():
     learner = _learner(save_replay=True)
     for _ in range(3):
-        learner.update(_batch(hand_rollout(action_shape=(1,))))
+        learner.update(batch_of(hand_rollout(action_shape=(1,))))
     data = io.BytesIO()
     torch.save(learner.state_dict(), data)  # as in a checkpoint
     data.seek(0)
@@ -218,8 +212,8 @@ def test_state_dict_restores_networks_targets_optimisers_and_counters():
     other.load_state_dict(torch.load(data, weights_only=True))
     assert_same_state(other.state_dict(), learner.state_dict())
     assert other.gradient_steps == 9 and other.env_steps == 18
-    a = learner.update(_batch(hand_rollout(action_shape=(1,))))
-    b = other.update(_batch(hand_rollout(action_shape=(1,))))
+    a = learner.update(batch_of(hand_rollout(action_shape=(1,))))
+    b = other.update(batch_of(hand_rollout(action_shape=(1,))))
     assert a["critic_loss"] == b["critic_loss"] and a["actor_loss"] == b["actor_loss"]
     assert_same_state(other.state_dict(), learner.state_dict())
 
@@ -250,7 +244,7 @@ def test_ddpg_reaches_the_probe_optimum(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(registry.TASKS, "probe", PROBE_SPEC)
     # 2 agents x 4 steps, reward 1 - mean squared distance to the +-1 target: optimum 8.
     result = run_quiet(
-        configs(
+        learner_configs(
             DDPGConfig, env="probe", env_options=dict(continuous=True), num_envs=8,
             iterations=25, eval_episodes=16, eval_deterministic=True, progress=False,
             run_dir=str(tmp_path / "run"), hidden=(64,), collect_steps=5, updates_per_step=8.0,
@@ -267,7 +261,7 @@ def test_short_multiwalker_run_improves_the_return(tmp_path, capsys):
     # 200-step episodes of 2 walkers; the untrained actor (mu ~ 0, the walkers crouched from
     # the reset step) falls after about 115 steps, the trained one learns to stay up.  Faster
     # settings than the defaults (tau, actor lr, batch), for a 1 725-gradient-step run.
-    run, config = configs(
+    run, config = learner_configs(
         DDPGConfig, env="multiwalker", env_options=dict(max_cycles=200), num_envs=8,
         iterations=25, eval_episodes=8, eval_deterministic=True, progress=False,
         run_dir=str(tmp_path / "run"), hidden=(64, 64), batch_size=128, actor_lr=1e-3,
@@ -297,18 +291,14 @@ def _tiny_run(run_dir, **overrides):
         save_replay=True,
     )  # fmt: skip
     settings.update(overrides)
-    return configs(DDPGConfig, **settings)
-
-
-def _resume(run_dir):
-    return train.RunConfig(resume=str(run_dir), iterations=4, eval_episodes=3), None
+    return learner_configs(DDPGConfig, **settings)
 
 
 @pytest.mark.parametrize("noise", ["ou", "gaussian"])
 def test_resume_continues_bit_for_bit(tmp_path, capsys, noise):
     run_quiet(_tiny_run(tmp_path / "full", noise=noise), capsys)
     run_quiet(_tiny_run(tmp_path / "split", noise=noise, iterations=1), capsys)
-    resumed = run_quiet(_resume(tmp_path / "split"), capsys)
+    resumed = run_quiet(resume_config(tmp_path / "split"), capsys)
     assert resumed["iteration"] == 4
     full, split = train.load_run(tmp_path / "full"), train.load_run(tmp_path / "split")
     assert_same_state(full["checkpoint"]["learner"], split["checkpoint"]["learner"])
@@ -323,7 +313,7 @@ def test_resume_differs_without_the_ou_state(tmp_path, capsys, monkeypatch):
     run_quiet(_tiny_run(tmp_path / "full"), capsys)
     run_quiet(_tiny_run(tmp_path / "split", iterations=1), capsys)
     monkeypatch.setattr(OUNoiseActor, "load_carry_state", lambda self, carry: None)
-    run_quiet(_resume(tmp_path / "split"), capsys)
+    run_quiet(resume_config(tmp_path / "split"), capsys)
     full = train.load_run(tmp_path / "full")["checkpoint"]["learner"]["networks"]["actor"]
     split = train.load_run(tmp_path / "split")["checkpoint"]["learner"]["networks"]["actor"]
     assert not all(torch.equal(full[k], split[k]) for k in full)

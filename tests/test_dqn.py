@@ -15,16 +15,18 @@ from madrl_fast import registry, train
 from madrl_fast.algos.base import EnvSpec
 from madrl_fast.algos.dqn import DQNConfig, DQNLearner, td_targets
 from madrl_fast.replay import ReplayBuffer
-from madrl_fast.sources.batch import Batch
 from tests.offpolicy_helpers import (
     HAND_NEXT,
     assert_same_state,
-    configs,
+    batch_of,
     hand_rollout,
     metric_rows,
+    params_of,
+    resume_config,
     run_quiet,
 )
 from tests.probe_env import PROBE_SPEC
+from tests.train_helpers import learner_configs
 
 OBS1 = gym.spaces.Box(0.0, 1000.0, (1,), np.float32)
 SMALL = dict(hidden=(8,), learning_starts=0, capacity=100, batch_size=4)
@@ -34,10 +36,6 @@ def _learner(**overrides) -> DQNLearner:
     torch.manual_seed(0)
     config = DQNConfig(**{**SMALL, **overrides})
     return DQNLearner(config, EnvSpec(OBS1, gym.spaces.Discrete(2), 2), seed=0)
-
-
-def _batch(buffer) -> Batch:
-    return Batch(buffer, np.zeros((buffer.T, buffer.num_envs), np.int64), None, {}, 0.1, [])
 
 
 def _set_linear_q(net: torch.nn.Module) -> None:
@@ -106,29 +104,25 @@ def test_double_dqn_takes_the_online_argmax():
 # target updates, schedule, update ratio
 
 
-def _params(net: torch.nn.Module) -> list[torch.Tensor]:
-    return [p.detach().clone() for p in net.parameters()]
-
-
 def test_hard_target_update_every_k_gradient_steps():
     learner = _learner(target_update_every=3, collect_steps=1, updates_per_step=1.0)
-    start = _params(learner.target)
+    start = params_of(learner.target)
     buf = hand_rollout()
     for step in range(1, 7):
-        learner.update(_batch(buf))  # T = 3 steps of the vector env: 3 gradient steps
+        learner.update(batch_of(buf))  # T = 3 steps of the vector env: 3 gradient steps
         assert learner.gradient_steps == 3 * step
         for t, q in zip(learner.target.parameters(), learner.q.parameters(), strict=True):
             assert torch.equal(t, q)  # copied at every 3rd step, the last step of the update
-    assert not all(torch.equal(a, b) for a, b in zip(start, _params(learner.target), strict=True))
+    assert not all(torch.equal(a, b) for a, b in zip(start, params_of(learner.target), strict=True))
     learner = _learner(target_update_every=4)
-    learner.update(_batch(buf))  # 3 steps: no copy yet
-    assert all(torch.equal(a, b) for a, b in zip(start, _params(learner.target), strict=True))
+    learner.update(batch_of(buf))  # 3 steps: no copy yet
+    assert all(torch.equal(a, b) for a, b in zip(start, params_of(learner.target), strict=True))
 
 
 def test_soft_target_update():
     learner = _learner(target_update_every=1, tau=0.25, updates_per_step=1 / 3)
-    old_target = _params(learner.target)
-    learner.update(_batch(hand_rollout()))  # 3 * 1/3 = 1 gradient step
+    old_target = params_of(learner.target)
+    learner.update(batch_of(hand_rollout()))  # 3 * 1/3 = 1 gradient step
     assert learner.gradient_steps == 1
     for t, old, q in zip(
         learner.target.parameters(), old_target, learner.q.parameters(), strict=True
@@ -141,27 +135,27 @@ def test_epsilon_schedule_drives_the_bound_actor_and_warm_up_gates_learning():
     actor = learner.actor("stochastic")
     assert actor.mode == "epsilon_greedy" and actor.epsilon == 1.0
     buf = hand_rollout()  # 3 steps x 2 envs = 6 env steps, 12 rows
-    row = learner.update(_batch(buf))
+    row = learner.update(batch_of(buf))
     assert row["epsilon"] == 1.0  # the batch was collected with epsilon 1
     assert actor.epsilon == pytest.approx(1.0 - 0.9 * 6 / 12)  # the next batch's
     assert row["gradient_steps"] == 0 and np.isnan(row["loss"])  # 12 rows < learning_starts
-    row = learner.update(_batch(buf))
+    row = learner.update(batch_of(buf))
     assert row["gradient_steps"] == 3 and np.isfinite(row["loss"]) and row["replay_size"] == 24
     assert actor.epsilon == pytest.approx(0.1) and row["env_steps"] == 12
-    learner.update(_batch(buf))
+    learner.update(batch_of(buf))
     assert actor.epsilon == pytest.approx(0.1)  # stays at the end value
     assert learner.actor("deterministic").mode == "deterministic"
 
 
 def test_fractional_update_ratio_carries_over():
     learner = _learner(updates_per_step=0.5)
-    steps = [learner.update(_batch(hand_rollout()))["gradient_steps"] for _ in range(4)]
+    steps = [learner.update(batch_of(hand_rollout()))["gradient_steps"] for _ in range(4)]
     assert steps == [1, 3, 4, 6]  # 1.5 per iteration of 3 steps
 
 
 def test_metrics_rows_have_the_declared_fields():
     learner = _learner()
-    row = learner.update(_batch(hand_rollout()))
+    row = learner.update(batch_of(hand_rollout()))
     assert set(row) == set(DQNLearner.metric_fields)
     assert row["env_steps_per_s"] > 0 and row["gradient_steps_per_s"] > 0
 
@@ -169,7 +163,7 @@ def test_metrics_rows_have_the_declared_fields():
 def test_state_dict_restores_networks_targets_optimiser_and_counters():
     learner = _learner(save_replay=True)
     for _ in range(3):
-        learner.update(_batch(hand_rollout()))
+        learner.update(batch_of(hand_rollout()))
     other = _learner(save_replay=True)
     data = io.BytesIO()
     torch.save(learner.state_dict(), data)  # as in a checkpoint
@@ -178,7 +172,7 @@ def test_state_dict_restores_networks_targets_optimiser_and_counters():
     assert_same_state(other.state_dict(), learner.state_dict())
     assert other.env_steps == 18 and other.gradient_steps == 9 and other.iterations == 3
     # Both continue identically: same minibatches, same steps.
-    a, b = learner.update(_batch(hand_rollout())), other.update(_batch(hand_rollout()))
+    a, b = learner.update(batch_of(hand_rollout())), other.update(batch_of(hand_rollout()))
     assert a["loss"] == b["loss"]
     assert_same_state(other.state_dict(), learner.state_dict())
 
@@ -207,7 +201,7 @@ def test_dqn_reaches_the_probe_optimum(monkeypatch, tmp_path, capsys):
     monkeypatch.setitem(registry.TASKS, "probe", PROBE_SPEC)
     # 2 agents x 4 steps, reward 1 per correct action: optimum 8, random 8 / 3.
     result = run_quiet(
-        configs(
+        learner_configs(
             DQNConfig, env="probe", num_envs=8, iterations=40, eval_episodes=16,
             eval_deterministic=True, progress=False, run_dir=str(tmp_path / "run"),
             hidden=(32,), collect_steps=5, updates_per_step=2.0, learning_starts=200,
@@ -229,7 +223,7 @@ LEARNING_ENV = dict(
 def test_short_pursuit_run_improves_the_return(tmp_path, capsys):
     # One 50-step episode of 8 envs per iteration; epsilon reaches 0.05 at iteration 15.
     result = run_quiet(
-        configs(
+        learner_configs(
             DQNConfig, env="pursuit", env_options=dict(LEARNING_ENV), num_envs=8,
             iterations=25, eval_episodes=24, eval_deterministic=True, progress=False,
             run_dir=str(tmp_path / "run"), hidden=(64,), collect_steps=50,
@@ -259,18 +253,14 @@ def _tiny_run(run_dir, **overrides):
         target_update_every=5, epsilon_decay_steps=40,
     )  # fmt: skip
     settings.update(overrides)
-    return configs(DQNConfig, **settings)
-
-
-def _resume(run_dir):
-    return train.RunConfig(resume=str(run_dir), iterations=4, eval_episodes=3), None
+    return learner_configs(DQNConfig, **settings)
 
 
 @pytest.mark.parametrize("killed_after", [1, 2])
 def test_resume_with_the_saved_replay_continues_bit_for_bit(tmp_path, capsys, killed_after):
     run_quiet(_tiny_run(tmp_path / "full", save_replay=True), capsys)
     run_quiet(_tiny_run(tmp_path / "split", save_replay=True, iterations=killed_after), capsys)
-    resumed = run_quiet(_resume(tmp_path / "split"), capsys)
+    resumed = run_quiet(resume_config(tmp_path / "split"), capsys)
     assert resumed["iteration"] == 4
     full, split = train.load_run(tmp_path / "full"), train.load_run(tmp_path / "split")
     assert_same_state(full["checkpoint"]["learner"], split["checkpoint"]["learner"])
@@ -288,7 +278,7 @@ def test_resume_without_the_saved_replay_refills_it(tmp_path, capsys):
     run_quiet(_tiny_run(tmp_path / "split", iterations=2, **common), capsys)
     saved = train.load_run(tmp_path / "split")["checkpoint"]["learner"]
     assert "rows" not in saved["replay"]
-    run_quiet(_resume(tmp_path / "split"), capsys)
+    run_quiet(resume_config(tmp_path / "split"), capsys)
     full, split = metric_rows(tmp_path / "full"), metric_rows(tmp_path / "split")
     assert full[:2] == split[:2]
     assert [r["replay_size"] for r in split] == [24, 48, 24, 48]  # refilled from empty

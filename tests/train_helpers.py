@@ -5,14 +5,22 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+from madrl_fast.algos.base import ALGOS, LearnerConfig, learner_class
 from madrl_fast.algos.trpo import TRPOConfig
 from madrl_fast.runner import RunConfig
 
 RUN_FIELDS = {f.name for f in dataclasses.fields(RunConfig)}
 
 
-def configs(**settings: Any) -> tuple[RunConfig, TRPOConfig]:
-    """``RunConfig`` from the run's fields among ``settings``, ``TRPOConfig`` from the rest."""
-    run = {k: v for k, v in settings.items() if k in RUN_FIELDS}
+def learner_configs(config_class: type[LearnerConfig], **settings: Any) -> tuple[RunConfig, Any]:
+    """``RunConfig`` (its ``algo`` the one of ``config_class``) from the run's fields among
+    ``settings``, ``config_class`` from the rest."""
+    algo = next(a for a in ALGOS if learner_class(a).config_class is config_class)
+    run = {"algo": algo} | {k: v for k, v in settings.items() if k in RUN_FIELDS}
     learner = {k: v for k, v in settings.items() if k not in RUN_FIELDS}
-    return RunConfig(**run), TRPOConfig(**learner)
+    return RunConfig(**run), config_class(**learner)
+
+
+def configs(**settings: Any) -> tuple[RunConfig, TRPOConfig]:
+    """``learner_configs`` of PS-TRPO."""
+    return learner_configs(TRPOConfig, **settings)
