@@ -24,7 +24,9 @@ modes (the env clips, or, as REF, does not).
 Speed: ``act`` draws from the distribution's tensors directly (softmax + ``torch.multinomial`` on
 the normalised logits, ``torch.normal`` on the Gaussian's mean and scale: the very calls
 ``Categorical.sample`` / ``Normal.sample`` make, so the draws, their log-probabilities and the
-generator's consumption are the same) instead of going through ``sample`` and ``log_prob``.
+generator's consumption are the same) instead of going through ``sample`` and ``log_prob``;
+a shared feed-forward policy hands over those tensors without building the distribution
+objects at all (``SharedPolicy.dist_tensors``).
 ``sampler="inverse_cdf"`` (opt-in; other draws, so other results) replaces ``torch.multinomial``
 by one uniform per row against the cumulative probabilities, several times cheaper on these
 5-action rows.
@@ -95,6 +97,10 @@ class TorchActor:
             self._low = torch.as_tensor(action_space.low, dtype=torch.float32)
             self._high = torch.as_tensor(action_space.high, dtype=torch.float32)
         self.recurrent = bool(getattr(policy, "recurrent", False))
+        # Stochastic play of a policy with a tensor path skips the distribution objects.
+        self._tensor_path = mode == "stochastic" and bool(
+            getattr(policy, "has_dist_tensors", False)
+        )
         # Recurrent carry (set on the first call): state [E, A, H], previous actions, and the
         # envs whose next step starts an episode.
         self.state: torch.Tensor | None = None
@@ -125,28 +131,37 @@ class TorchActor:
             actions = torch.maximum(torch.minimum(actions + noise, self._high), self._low)
         return actions
 
-    def _draw(self, dist: Distribution) -> tuple[torch.Tensor, torch.Tensor]:
-        """(actions, log_probs) of a stochastic draw, from the distribution's tensors."""
+    def _draw(self, dist: Distribution | tuple[torch.Tensor, ...]) -> tuple[torch.Tensor, ...]:
+        """(actions, log_probs) of a stochastic draw, from the distribution's tensors (a
+        tuple: ``(logits,)`` normalised, or ``(loc, scale)``) or from the distribution."""
+        if isinstance(dist, tuple):
+            if len(dist) == 1:
+                return self._draw_categorical(dist[0])
+            return self._draw_normal(*dist, 1)
         if isinstance(dist, Categorical) and dist._param is dist.__dict__.get("logits"):
-            logits = dist.logits  # built from logits, normalised by Categorical itself
-            probs = torch.softmax(logits, dim=-1)  # what Categorical.probs computes
-            flat = probs.reshape(-1, logits.shape[-1])
-            if self.sampler == "inverse_cdf":
-                cdf = flat.cumsum(dim=-1)
-                u = torch.rand((flat.shape[0], 1), dtype=flat.dtype, generator=self.generator)
-                actions = (u > cdf[:, :-1]).sum(dim=-1)
-            else:  # Categorical.sample's call: one draw per row
-                actions = torch.multinomial(flat, 1, True).reshape(-1)
-            actions = actions.reshape(logits.shape[:-1])
-            return actions, logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+            return self._draw_categorical(dist.logits)  # normalised by Categorical itself
         if isinstance(dist, Independent) and isinstance(dist.base_dist, Normal):
-            return self._draw_normal(dist.base_dist, dist.reinterpreted_batch_ndims)
+            normal = dist.base_dist
+            return self._draw_normal(normal.loc, normal.scale, dist.reinterpreted_batch_ndims)
         actions = dist.sample()  # any other distribution (a learner's own)
         return actions, dist.log_prob(actions)
 
+    def _draw_categorical(self, logits: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        probs = torch.softmax(logits, dim=-1)  # what Categorical.probs computes
+        flat = probs.reshape(-1, logits.shape[-1])
+        if self.sampler == "inverse_cdf":
+            cdf = flat.cumsum(dim=-1)
+            u = torch.rand((flat.shape[0], 1), dtype=flat.dtype, generator=self.generator)
+            actions = (u > cdf[:, :-1]).sum(dim=-1)
+        else:  # Categorical.sample's call: one draw per row
+            actions = torch.multinomial(flat, 1, True).reshape(-1)
+        actions = actions.reshape(logits.shape[:-1])
+        return actions, logits.gather(-1, actions.unsqueeze(-1)).squeeze(-1)
+
     @staticmethod
-    def _draw_normal(normal: Normal, event_dims: int) -> tuple[torch.Tensor, torch.Tensor]:
-        loc, scale = normal.loc, normal.scale
+    def _draw_normal(
+        loc: torch.Tensor, scale: torch.Tensor, event_dims: int
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         actions = torch.normal(loc, scale.expand(loc.shape))  # as Normal.sample
         # Normal.log_prob term by term, summed over the event axes as Independent does.
         var = scale**2
@@ -168,6 +183,8 @@ class TorchActor:
                         self.state,
                         torch.from_numpy(self.pending_reset),
                     )
+                elif self._tensor_path:  # no distribution objects per step
+                    dist = self.policy.dist_tensors(torch.as_tensor(obs))
                 else:
                     dist = self.policy(torch.as_tensor(obs))
             with timing.section("sample/action_sampling"):

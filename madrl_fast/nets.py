@@ -149,6 +149,12 @@ class CategoricalHead(nn.Module):
         """Maps features ``[..., in_dim]`` to a distribution with batch shape ``[...]``."""
         return Categorical(logits=self.logits(features))  # logits: [..., n]
 
+    def tensors(self, features: Tensor) -> tuple[Tensor]:
+        """``forward``'s distribution as its tensor, without the object: the logits
+        normalised exactly as ``Categorical`` normalises them (the actors' per-step path)."""
+        logits = self.logits(features)
+        return (logits - logits.logsumexp(dim=-1, keepdim=True),)
+
 
 class GaussianHead(nn.Module):
     """Linear mean, state-independent learned log-std -> diagonal ``Normal`` over ``act_dim``."""
@@ -175,6 +181,11 @@ class GaussianHead(nn.Module):
         """Maps features ``[..., in_dim]`` to a distribution with batch shape ``[...]``."""
         mean = self.mean(features)  # [..., act_dim]
         return Independent(Normal(mean, self.std().expand_as(mean)), 1)
+
+    def tensors(self, features: Tensor) -> tuple[Tensor, Tensor]:
+        """``forward``'s distribution as ``(loc, scale)``, without the objects."""
+        mean = self.mean(features)
+        return mean, self.std().expand_as(mean)
 
 
 def _make_head(
@@ -242,6 +253,11 @@ class MLPPolicy(_Policy):
         """Maps ``obs[..., obs_dim]`` to an action distribution with batch shape ``[...]``."""
         return self.head(self.torso(self._as_obs(obs, (self.obs_dim,))))
 
+    def dist_tensors(self, obs: Tensor) -> tuple[Tensor, ...]:
+        """``forward`` as the head's tensors (``CategoricalHead.tensors``/``GaussianHead``'s),
+        the same values without building distribution objects."""
+        return self.head.tensors(self.torso(self._as_obs(obs, (self.obs_dim,))))
+
 
 class CNNPolicy(_Policy):
     """Convolutional policy for channel-last ``(H, W, C)`` image observations (Pursuit)."""
@@ -285,6 +301,13 @@ class CNNPolicy(_Policy):
         images = obs.reshape(-1, *self.obs_shape).permute(0, 3, 1, 2)  # [N, C, H, W]
         features = self.conv(images).reshape(*batch, -1)  # [..., 8 * (H-4) * (W-4)]
         return self.head(self.torso(features))
+
+    def dist_tensors(self, obs: Tensor) -> tuple[Tensor, ...]:
+        """``forward`` as the head's tensors (see ``MLPPolicy.dist_tensors``)."""
+        obs = self._as_obs(obs, self.obs_shape)
+        batch = obs.shape[:-3]
+        images = obs.reshape(-1, *self.obs_shape).permute(0, 3, 1, 2)
+        return self.head.tensors(self.torso(self.conv(images).reshape(*batch, -1)))
 
 
 def _gru_cell(cell: nn.GRUCell, x: Tensor, h: Tensor) -> Tensor:

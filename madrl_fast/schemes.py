@@ -154,6 +154,18 @@ class SharedPolicy(SchemePolicy):
             return self.base(obs)
         return self.base.sequence(obs, prev_actions, starts, initial_state, return_state)
 
+    @property
+    def has_dist_tensors(self) -> bool:
+        """Whether ``dist_tensors`` exists: a feed-forward base with a tensor path."""
+        return not self.recurrent and hasattr(self.base, "dist_tensors")
+
+    def dist_tensors(self, obs: Any) -> tuple[Tensor, ...]:
+        """``forward(obs)`` as the distribution's tensors (``schemes.dist_tensors`` of it, the
+        same values), without building the objects: the actors' per-step path."""
+        obs = torch.as_tensor(obs)
+        self._check_agents(obs, len(self.obs_shape))
+        return self.base.dist_tensors(obs)
+
 
 class ConcurrentPolicy(SchemePolicy):
     """One policy per agent: ``n_agents`` copies of one architecture, independently initialised,
