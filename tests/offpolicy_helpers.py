@@ -83,19 +83,3 @@ def metric_rows(run_dir: Path) -> list[dict[str, Any]]:
     return [
         {k: None if v != v else v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows
     ]
-
-
-def assert_same_state(a: Any, b: Any) -> None:
-    """Nested dicts / lists of tensors and scalars, compared exactly."""
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for key in a:
-            assert_same_state(a[key], b[key])
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b)
-        for x, y in zip(a, b, strict=True):
-            assert_same_state(x, y)
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b)
-    else:
-        assert a == b

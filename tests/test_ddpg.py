@@ -21,7 +21,6 @@ from madrl_fast.replay import ReplayBuffer
 from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
 from tests.offpolicy_helpers import (
     HAND_NEXT,
-    assert_same_state,
     batch_of,
     hand_rollout,
     metric_rows,
@@ -30,7 +29,7 @@ from tests.offpolicy_helpers import (
     run_quiet,
 )
 from tests.probe_env import PROBE_SPEC
-from tests.train_helpers import learner_configs
+from tests.train_helpers import assert_same_state, learner_configs
 
 OBS1 = gym.spaces.Box(0.0, 1000.0, (1,), np.float32)
 BOX1 = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)

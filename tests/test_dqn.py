@@ -17,7 +17,6 @@ from madrl_fast.algos.dqn import DQNConfig, DQNLearner, td_targets
 from madrl_fast.replay import ReplayBuffer
 from tests.offpolicy_helpers import (
     HAND_NEXT,
-    assert_same_state,
     batch_of,
     hand_rollout,
     metric_rows,
@@ -26,7 +25,7 @@ from tests.offpolicy_helpers import (
     run_quiet,
 )
 from tests.probe_env import PROBE_SPEC
-from tests.train_helpers import learner_configs
+from tests.train_helpers import assert_same_state, learner_configs
 
 OBS1 = gym.spaces.Box(0.0, 1000.0, (1,), np.float32)
 SMALL = dict(hidden=(8,), learning_starts=0, capacity=100, batch_size=4)

@@ -23,7 +23,7 @@ from madrl_fast.runner.evaluate_cli import main as evaluate_main
 from madrl_fast.runner.metrics import read_metrics
 from madrl_fast.sources.local import LocalSource
 from madrl_fast.train import parse_args
-from tests.train_helpers import configs
+from tests.train_helpers import assert_same_state, configs
 
 # 8x8 map, 3 pursuers, 8 evaders caught by 2 pursuers on their cell, 50-step episodes.
 LEARNING_ENV = dict(
@@ -141,27 +141,11 @@ def test_resume_continues_bit_for_bit(
     params_full, baseline_full, rows_full = _final_state(tmp_path / "full")
     params_split, baseline_split, rows_split = _final_state(tmp_path / "split")
     assert torch.equal(params_full, params_split)
-    _assert_same_state(baseline_full, baseline_split)
+    assert_same_state(baseline_full, baseline_split)
     assert rows_full == rows_split
     eval_full = json.loads((tmp_path / "full" / "eval.json").read_text())
     eval_split = json.loads((tmp_path / "split" / "eval.json").read_text())
     assert eval_full["returns"] == eval_split["returns"]
-
-
-def _assert_same_state(a: Any, b: Any) -> None:
-    """Nested dicts / lists of tensors and scalars, compared exactly."""
-    if isinstance(a, dict):
-        assert a.keys() == b.keys()
-        for key in a:
-            _assert_same_state(a[key], b[key])
-    elif isinstance(a, list | tuple):
-        assert len(a) == len(b)
-        for x, y in zip(a, b, strict=True):
-            _assert_same_state(x, y)
-    elif isinstance(a, torch.Tensor):
-        assert torch.equal(a, b)
-    else:
-        assert a == b
 
 
 def test_resume_differs_without_the_replay(tmp_path, capsys, monkeypatch):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
+import torch
+
 from madrl_fast.algos.base import ALGOS, LearnerConfig, learner_class
 from madrl_fast.algos.trpo import TRPOConfig
 from madrl_fast.runner import RunConfig
@@ -24,3 +26,19 @@ def learner_configs(config_class: type[LearnerConfig], **settings: Any) -> tuple
 def configs(**settings: Any) -> tuple[RunConfig, TRPOConfig]:
     """``learner_configs`` of PS-TRPO."""
     return learner_configs(TRPOConfig, **settings)
+
+
+def assert_same_state(a: Any, b: Any) -> None:
+    """Nested dicts / lists of tensors and scalars, compared exactly."""
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            assert_same_state(a[key], b[key])
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            assert_same_state(x, y)
+    elif isinstance(a, torch.Tensor):
+        assert torch.equal(a, b)
+    else:
+        assert a == b
