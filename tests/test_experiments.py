@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import pytest
 
@@ -103,6 +104,13 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
     md = (out / "table2.md").read_text()
     assert "| Pursuit | global |" in md and "| 8.1 |" in md
     assert json.loads((out / "table2.json").read_text()) == json.loads(json.dumps(data))
+    # Each cell's process left its wall and CPU time; the report shows the CPU share.
+    for g in groups.values():
+        (seed,) = g["seeds"]
+        sessions = json.loads((Path(seed["run_dir"]) / grid.SESSIONS_FILE).read_text())
+        assert len(sessions) == 1 and 0 < sessions[0]["cpu_s"] and 0 < sessions[0]["wall_s"]
+        assert 0 < seed["cpu_share"] == pytest.approx(sessions[0]["cpu_s"] / sessions[0]["wall_s"])
+    assert md.count(" %)") == 2
 
     # A second call finds both cells finished and starts nothing.
     cli.main(argv)
@@ -118,6 +126,7 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
     printed = capsys.readouterr().out
     assert printed.count("start ") == 1 and f"{cell.key} (resume" in printed
     assert (directory / "eval.json").exists()
+    assert len(json.loads((directory / grid.SESSIONS_FILE).read_text())) == 2
     log = (out / "logs" / f"{cell.key}.log").read_text()
     assert "--resume" in log and "--iterations 1" in log
 

@@ -7,6 +7,11 @@ budget it has left, or just evaluated when none is left); nothing means a fresh 
 ``OMP_NUM_THREADS=1``, its output in ``OUT/logs/<key>.log``.  A cell that fails is reported and
 the others go on.  Ctrl-C reaches the children too (same process group): each stops after its
 iteration, checkpoints and evaluates, and a later call resumes what is left.
+
+Each finished process of a cell adds ``{"wall_s", "cpu_s"}`` to the cell's
+``grid_sessions.json``: its wall time and the CPU time it and its waited-for children (PS-A3C's
+workers) used.  The budget is wall time, so a cell that shared its core with other jobs trained
+less than its budget says; the report shows each seed's CPU share to make that visible.
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from madrl_fast.runner.files import write_json
 
 GRID_FILE = "grid.json"  # OUT/grid.json: the --train-options every cell of OUT was run with
 LOCK_FILE = ".grid.lock"  # in a cell's run directory while a grid process runs it (its pid)
+SESSIONS_FILE = "grid_sessions.json"  # in a cell's run directory: its processes' wall/CPU time
 
 
 @dataclass
@@ -127,6 +133,37 @@ def check_train_options(out: Path, extra: tuple[tuple[str, str], ...]) -> None:
     write_json(path, {"train_options": wanted})
 
 
+def record_session(directory: Path, wall_s: float, cpu_s: float) -> None:
+    """Appends one process's wall and CPU seconds to the cell's ``grid_sessions.json``."""
+    path = directory / SESSIONS_FILE
+    try:
+        sessions = json.loads(path.read_text())
+    except (OSError, ValueError):
+        sessions = []
+    sessions.append({"wall_s": round(wall_s, 3), "cpu_s": round(cpu_s, 3)})
+    write_json(path, sessions)
+
+
+def cpu_share(directory: Path) -> float | None:
+    """CPU time over wall time of the cell's recorded processes (1.0: one busy core), None when
+    none was recorded."""
+    try:
+        sessions = json.loads((directory / SESSIONS_FILE).read_text())
+        wall = sum(x["wall_s"] for x in sessions)
+        return sum(x["cpu_s"] for x in sessions) / wall if wall > 0 else None
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def _reap(child: subprocess.Popen) -> tuple[int, float] | None:
+    """``(exit status, CPU seconds)`` of a child that has ended, None while it runs."""
+    pid, status, usage = os.wait4(child.pid, os.WNOHANG)
+    if pid == 0:
+        return None
+    child.returncode = os.waitstatus_to_exitcode(status)
+    return child.returncode, usage.ru_utime + usage.ru_stime
+
+
 def command(s: CellStatus, extra: tuple[tuple[str, str], ...]) -> list[str]:
     """The ``madrl_fast.train`` command that moves the cell on."""
     base = [sys.executable, "-m", "madrl_fast.train"]
@@ -164,7 +201,7 @@ def run(
     """Runs every cell that is not done, ``jobs`` at a time; returns ``{"ran", "failed"}``
     (``failed``: ``[(key, exit status, log path)]``)."""
     pending = [s for s in statuses if s.state != "done"]
-    running: list[tuple[CellStatus, subprocess.Popen, Any]] = []
+    running: list[tuple[CellStatus, subprocess.Popen, Any, float]] = []
     ran: list[str] = []
     failed: list[tuple[str, int, str]] = []
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
@@ -184,19 +221,23 @@ def run(
                 log.flush()
                 print(f"start  {s.cell.key} ({s.state}, {s.minutes_left:.1f} min)", flush=True)
                 child = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
-                running.append((s, child, log))
+                running.append((s, child, log, time.perf_counter()))
             time.sleep(poll_s)
             for item in list(running):
-                s, child, log = item
-                code = child.poll()
-                if code is None:
+                s, child, log, started = item
+                ended = _reap(child)
+                if ended is None:
                     continue
+                code, cpu_s = ended
+                wall_s = time.perf_counter() - started
                 running.remove(item)
                 log.close()
+                record_session(s.run_dir, wall_s, cpu_s)
                 release_lock(s.run_dir)
                 if code == 0:
                     ran.append(s.cell.key)
-                    print(f"done   {s.cell.key}", flush=True)
+                    share = f"{cpu_s / 60:.1f} CPU-min in {wall_s / 60:.1f} min"
+                    print(f"done   {s.cell.key} ({share})", flush=True)
                 else:
                     failed.append((s.cell.key, code, str(out / "logs" / f"{s.cell.key}.log")))
                     print(f"FAILED {s.cell.key} (exit {code}; see its log)", flush=True)
@@ -204,14 +245,14 @@ def run(
         # The children got the same SIGINT: let them checkpoint and evaluate.
         print("interrupted: waiting for the running cells to stop (Ctrl-C again kills)")
         try:
-            for _, child, _ in running:
+            for _, child, _, _ in running:
                 child.wait()
         except KeyboardInterrupt:
-            for _, child, _ in running:
+            for _, child, _, _ in running:
                 child.kill()
         raise
     finally:
-        for s, _, log in running:
+        for s, _, log, _ in running:
             log.close()
             release_lock(s.run_dir)
     return {"ran": ran, "failed": failed}

@@ -21,7 +21,7 @@ from madrl_fast.experiments.definitions import (
     TASK_NAMES,
     Experiment,
 )
-from madrl_fast.experiments.grid import run_dir
+from madrl_fast.experiments.grid import cpu_share, run_dir
 from madrl_fast.runner.files import atomic_write_bytes, write_json
 
 
@@ -43,6 +43,7 @@ def cell_result(out: Path, cell: Any) -> dict[str, Any] | None:
         "iteration": ev.get("iteration"),
         "agent_steps": ev.get("agent_steps"),
         "stop_reason": ev.get("stop_reason"),
+        "cpu_share": cpu_share(run_dir(out, cell)),
     }
     for name in ("policy", "heuristic", "random"):
         r = ev.get(name)
@@ -199,7 +200,11 @@ def markdown(data: dict[str, Any]) -> str:
     lines.append("|" + "---|" * len(head))
     for g in groups:
         labels = [TASK_NAMES.get(v, v) for v in g["labels"].values()]
-        seeds = ", ".join(f"{s['seed']}: {s['policy']['mean_return']:.2f}" for s in g["seeds"])
+        seeds = ", ".join(
+            f"{s['seed']}: {s['policy']['mean_return']:.2f}"
+            + (f" (CPU {100 * s['cpu_share']:.0f} %)" if s.get("cpu_share") else "")
+            for s in g["seeds"]
+        )
         if g["unfinished_seeds"]:
             seeds += (", " if seeds else "") + f"unfinished {g['unfinished_seeds']}"
         n = g["policy"]["episodes"] if g["policy"] else 0
@@ -231,7 +236,9 @@ def markdown(data: dict[str, Any]) -> str:
     lines += [
         "",
         "Global return, mean over every evaluation episode of every finished seed ± standard "
-        "error; heuristic and random on the same episodes.",
+        "error; heuristic and random on the same episodes. CPU: a seed's CPU time over its wall "
+        "time where the grid recorded it (100 % is one busy core; less means the cell shared its "
+        "core with other jobs and trained less than its budget says).",
     ]
     if data.get("command"):
         lines += ["", f"Command: `{data['command']}` (each cell's budget as shown)."]
