@@ -9,7 +9,8 @@ with ``madrl_fast.timing`` switched on, and reports:
 * the whole loop's agent-steps/s (the measured iterations' agent-steps over their
   ``wall_time_s``: collection, update and checkpoint) and the sampling alone's (the runner's
   ``sample_agent_steps_per_s``); the off-policy learners also env steps/s and gradient
-  steps/s; ``--workers 1 2`` runs PS-A3C once per worker count;
+  steps/s; ``--workers 1 2`` runs PS-A3C once per worker count, ``--num-envs 16 64 256``
+  once per env count;
 * the breakdown: the mean milliseconds per iteration of every timed section (policy forward,
   action sampling, env step, buffer writes, episode hooks; advantages, the policy step's
   gradient, Fisher-vector products + conjugate gradient and line search, baseline fit; replay
@@ -24,6 +25,9 @@ subprocess), then prints both and their ratio (the best round of each).  A revis
 ``madrl_fast.timing`` gives the rates without the breakdown::
 
     python -m madrl_fast.bench train --algo trpo --env pursuit --baseline-rev ce7f0ae --rounds 3
+
+``--blas-threads N`` runs every measurement in a fresh subprocess with numpy's BLAS limited to
+N threads (the linear baseline's fit is BLAS work).
 
 Learner flags go through ``--set KEY=VALUE`` (any field of the learner's config, e.g.
 ``--set cg_subsample=0.2``), run flags through their own names.  A busy machine (other jobs on
@@ -80,13 +84,25 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--env", default="pursuit", help="task id (default pursuit)")
     parser.add_argument("--preset", default=None, help="env preset (default: the task's)")
     parser.add_argument(
-        "--num-envs", type=_positive(int), default=None, help="envs (default: the run's, 16)"
+        "--num-envs",
+        type=_positive(int),
+        nargs="+",
+        default=None,
+        help="envs; several values: one measurement each (default: the run's, 16)",
     )
     parser.add_argument(
         "--num-threads", type=_positive(int), default=1, help="env kernel threads (default 1)"
     )
     parser.add_argument(
         "--torch-threads", type=int, default=1, help="torch threads (default 1, the run's)"
+    )
+    parser.add_argument(
+        "--blas-threads",
+        type=_positive(int),
+        default=None,
+        help="numpy's BLAS threads (OPENBLAS/OMP/MKL_NUM_THREADS) of every measurement, each "
+        "then in a fresh subprocess (default: the environment's; the linear baseline's fit "
+        "runs in BLAS, and a thread count other than a run's gives other bits)",
     )
     parser.add_argument(
         "--iterations", type=_positive(int), default=5, help="measured iterations (default 5)"
@@ -156,8 +172,11 @@ def _timer() -> Any:
     return timing.TIMER
 
 
-def measure(args: argparse.Namespace, workers: int | None = None) -> dict[str, Any]:
-    """One training run of ``args``; its rates over the measured iterations and breakdown."""
+def measure(
+    args: argparse.Namespace, workers: int | None = None, num_envs: int | None = None
+) -> dict[str, Any]:
+    """One training run of ``args`` (with PS-A3C's ``workers`` and ``num_envs`` envs); its
+    rates over the measured iterations and breakdown."""
     from madrl_fast import train
     from madrl_fast.runner import RunConfig
     from madrl_fast.runner.loop import default_learner_config
@@ -182,7 +201,7 @@ def measure(args: argparse.Namespace, workers: int | None = None) -> dict[str, A
             eval_episodes=1,
             progress="off",
             run_dir=str(Path(tmp) / "run"),
-            **({} if args.num_envs is None else {"num_envs": args.num_envs}),
+            **({} if num_envs is None else {"num_envs": num_envs}),
         )
         if timer is not None:
             timer.enable()
@@ -193,9 +212,8 @@ def measure(args: argparse.Namespace, workers: int | None = None) -> dict[str, A
                 timer.disable()
         rows = read_metrics(Path(tmp) / "run" / "metrics.csv")
     result = _rates(rows, args.warmup, args.algo)
-    result.update(
-        algo=args.algo, env=args.env, workers=workers, learner=dataclasses.asdict(learner)
-    )
+    result.update(algo=args.algo, env=args.env, workers=workers, num_envs=run.num_envs)
+    result["learner"] = dataclasses.asdict(learner)
     result["breakdown"] = None if timer is None else _breakdown(timer.iterations[args.warmup :])
     return result
 
@@ -289,11 +307,16 @@ def remove_worktree(path: Path) -> None:
 
 
 def _subprocess_measure(
-    argv: list[str], package_root: Path, workers: int | None
+    argv: list[str],
+    package_root: Path,
+    workers: int | None,
+    num_envs: int | None = None,
+    blas_threads: int | None = None,
 ) -> dict[str, Any] | str:
     """This file run as a script with ``package_root``'s ``madrl_fast``; its result, or the
     error text."""
     extra = [] if workers is None else ["--workers", str(workers)]
+    extra += [] if num_envs is None else ["--num-envs", str(num_envs)]
     # runpy, not "python FILE": the file's directory must not shadow top-level module names.
     code = (
         "import runpy, sys; sys.argv = sys.argv[1:]; "
@@ -301,6 +324,9 @@ def _subprocess_measure(
     )
     script = str(Path(__file__).resolve())
     env = dict(os.environ, PYTHONPATH=str(package_root))
+    if blas_threads is not None:
+        for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+            env[name] = str(blas_threads)
     with tempfile.TemporaryDirectory(prefix="bench-train-cwd-") as cwd:
         done = subprocess.run(
             [sys.executable, "-c", code, script, *argv, *extra, "--one"],
@@ -317,13 +343,14 @@ def _subprocess_measure(
 
 
 def _strip(argv: list[str]) -> list[str]:
-    """``argv`` without the flags only the driver reads (``--workers`` is passed per count)."""
+    """``argv`` without the flags only the driver reads (``--workers`` and ``--num-envs`` are
+    passed per measurement)."""
     out: list[str] = []
     words = iter(argv)
     for word in words:
-        if word in ("--baseline-rev", "--rounds", "--json"):
+        if word in ("--baseline-rev", "--rounds", "--json", "--blas-threads"):
             next(words, None)
-        elif word == "--workers":
+        elif word in ("--workers", "--num-envs"):
             rest = list(words)
             while rest and not rest[0].startswith("--"):
                 rest.pop(0)
@@ -394,60 +421,61 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         import torch
 
         torch.set_num_threads(args.torch_threads)
-    worker_counts: list[int | None] = list(args.workers) or [None]
+    variants = [
+        (workers, num_envs)
+        for num_envs in (args.num_envs or [None])
+        for workers in (args.workers or [None])
+    ]
     if args.one:  # inside a comparison's subprocess: one measurement, JSON last
-        print(json.dumps(measure(args, worker_counts[0])))
+        print(json.dumps(measure(args, *variants[0])))
         return {}
 
     results: dict[str, Any] = {"args": {k: v for k, v in vars(args).items() if k != "one"}}
     print(
         f"bench train: {args.algo} on {args.env}, {args.iterations} measured iterations after "
         f"{args.warmup}, torch threads {args.torch_threads}, env threads {args.num_threads}"
+        + ("" if args.blas_threads is None else f", BLAS threads {args.blas_threads}")
     )
     runs: dict[str, dict[str, list[Any]]] = {}
     worktree = None
     tmp = Path(tempfile.mkdtemp(prefix="bench-train-rev-"))
+    fresh = args.baseline_rev is not None or args.blas_threads is not None
     try:
         if args.baseline_rev is not None:
             worktree = prepare_worktree(args.baseline_rev, tmp)
         inner = _strip(argv)
+        roots = {"current": _repo_root()}
+        if worktree is not None:
+            roots[args.baseline_rev] = worktree
         for round_number in range(args.rounds):
-            for workers in worker_counts:
-                label = "" if workers is None else f" x{workers} workers"
-                if worktree is None:
-                    current = measure(args, workers)
-                else:
-                    current = _subprocess_measure(inner, _repo_root(), workers)
-                runs.setdefault(f"current{label}", {"results": [], "errors": []})
-                _record(
-                    runs[f"current{label}"], current, f"round {round_number + 1} current{label}"
-                )
-                if worktree is not None:
-                    before = _subprocess_measure(inner, worktree, workers)
-                    key = f"{args.baseline_rev}{label}"
+            for workers, num_envs in variants:
+                for name, root in roots.items():
+                    key = name + _label(workers, num_envs)
+                    if fresh:
+                        result = _subprocess_measure(
+                            inner, root, workers, num_envs, args.blas_threads
+                        )
+                    else:
+                        result = measure(args, workers, num_envs)
                     runs.setdefault(key, {"results": [], "errors": []})
-                    _record(runs[key], before, f"round {round_number + 1} {key}")
+                    _record(runs[key], result, f"round {round_number + 1} {key}")
     finally:
         if worktree is not None:
             remove_worktree(worktree)
         shutil.rmtree(tmp, ignore_errors=True)
 
     print("\nbest round of each:")
-    summary = {}
+    summary: dict[str, Any] = {}
     for key, record in runs.items():
         if record["results"]:
             summary[key] = _best(record["results"])
             print("\n".join(format_result(key, summary[key])))
     if worktree is not None:
-        for workers in worker_counts:
-            label = "" if workers is None else f" x{workers} workers"
+        for workers, num_envs in variants:
+            label = _label(workers, num_envs)
             now, then = summary.get(f"current{label}"), summary.get(f"{args.baseline_rev}{label}")
             if now and then:
-                ratios = {
-                    k: now[k] / then[k]
-                    for k in ("agent_steps_per_s", "sample_agent_steps_per_s")
-                    if then.get(k)
-                }
+                ratios = {k: now[k] / then[k] for k in RATIO_KEYS if then.get(k)}
                 summary[f"ratio{label}"] = ratios
                 print(
                     f"current / {args.baseline_rev}{label}: whole loop "
@@ -459,6 +487,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
         print(f"written {args.json}")
     return results
+
+
+RATIO_KEYS = ("agent_steps_per_s", "sample_agent_steps_per_s")
+
+
+def _label(workers: int | None, num_envs: int | None) -> str:
+    return ("" if num_envs is None else f" {num_envs} envs") + (
+        "" if workers is None else f" x{workers} workers"
+    )
 
 
 def _record(record: dict[str, list[Any]], result: dict[str, Any] | str, label: str) -> None:

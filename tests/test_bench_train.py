@@ -1,0 +1,155 @@
+"""``python -m madrl_fast.bench train``: the training loop's rates and breakdown, on tiny runs.
+
+No timing thresholds: the numbers must exist, be positive and add up, and timing must change
+nothing a run computes.
+"""
+
+from __future__ import annotations
+
+import subprocess
+
+import numpy as np
+import pytest
+
+from madrl_fast import timing, train
+from madrl_fast.algos.trpo import TRPOConfig
+from madrl_fast.bench import cli
+from madrl_fast.bench import train as bench_train
+from madrl_fast.nets import flat_params
+from madrl_fast.runner import RunConfig
+
+TINY_PURSUIT = [
+    "--env-option",
+    "x_size=6",
+    "--env-option",
+    "y_size=6",
+    "--env-option",
+    "n_pursuers=2",
+    "--env-option",
+    "n_evaders=2",
+    "--env-option",
+    "max_cycles=8",
+    "--env-option",
+    "obs_range=3",
+    "--num-envs",
+    "2",
+]
+
+
+def _args(*extra: str) -> list[str]:
+    return ["--iterations", "2", "--warmup", "1", *TINY_PURSUIT, *extra]
+
+
+def test_trpo_rates_and_a_breakdown_that_adds_up():
+    args = bench_train.parse_args(_args("--set", "batch_size=32", "--set", "hidden=(8,)"))
+    result = bench_train.measure(args)
+    assert result["iterations"] == 2 and result["agent_steps_per_iteration"] == 32
+    assert result["agent_steps_per_s"] > 0 and result["sample_agent_steps_per_s"] > 0
+    # sampling alone is faster than the whole loop it is part of
+    assert result["sample_agent_steps_per_s"] > result["agent_steps_per_s"]
+    b = result["breakdown"]
+    for name in (
+        "sample/policy_forward",
+        "sample/action_sampling",
+        "sample/env_step",
+        "sample/buffer_writes",
+        "update/advantages",
+        "update/baseline_fit",
+        "update/policy_step/gradient",
+        "update/policy_step/fvp_cg",
+        "update/policy_step/line_search",
+        "logging",
+        "checkpoint",
+    ):
+        assert b[name] > 0, name
+    parts = ["sample/policy_forward", "sample/action_sampling", "sample/env_step"]
+    parts += ["sample/buffer_writes", "sample/episode_hooks", "sample/other"]
+    assert sum(b[n] for n in parts) == pytest.approx(b["sample"])
+    steps = ["gradient", "fvp_cg", "line_search", "other"]
+    assert sum(b[f"update/policy_step/{n}"] for n in steps) == pytest.approx(
+        b["update/policy_step"]
+    )
+    lines = bench_train.format_result("current", result)
+    assert any("fvp_cg" in line for line in lines) and "agent-steps/s" in lines[0]
+    assert not timing.TIMER.enabled  # switched off again
+
+
+def test_off_policy_learners_report_env_and_gradient_steps():
+    options = ["--set", "learning_starts=0", "--set", "collect_steps=4", "--set", "batch_size=8"]
+    args = bench_train.parse_args(_args("--algo", "dqn", *options))
+    result = bench_train.measure(args)
+    assert result["env_steps_per_s"] > 0 and result["gradient_steps_per_s"] > 0
+    assert result["breakdown"]["update/gradient_step"] > 0
+    assert "gradient steps/s" in bench_train.format_result("dqn", result)[1]
+
+
+def test_timing_changes_nothing_a_run_computes(tmp_path, capsys):
+    def params(name: str) -> np.ndarray:
+        run = RunConfig(
+            env_options=dict(x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5),
+            num_envs=2,
+            iterations=2,
+            eval_episodes=1,
+            progress="off",
+            seed=3,
+            run_dir=str(tmp_path / name),
+        )
+        train.train(run, TRPOConfig(batch_size=16, hidden=(8,)))
+        return flat_params(train.load_run(tmp_path / name)["policy"]).numpy()
+
+    plain = params("off")
+    timing.TIMER.enable()
+    try:
+        timed = params("on")
+    finally:
+        timing.TIMER.disable()
+    capsys.readouterr()
+    assert np.array_equal(plain, timed)
+    assert len(timing.TIMER.iterations) == 2  # one record per iteration
+
+
+def test_the_timer_is_one_shared_no_op_while_off():
+    assert not timing.TIMER.enabled
+    assert timing.section("a") is timing.section("b")
+    records = len(timing.TIMER.iterations)
+    with timing.section("a"):
+        pass
+    timing.iteration_done()
+    assert len(timing.TIMER.iterations) == records
+
+
+def test_arguments_are_checked_and_the_bench_entry_dispatches():
+    with pytest.raises(SystemExit):
+        bench_train.parse_args(["--algo", "trpo", "--workers", "2"])  # PS-A3C's flag
+    with pytest.raises(SystemExit):
+        bench_train.parse_args(["--set", "no-equals-sign"])
+    assert bench_train.parse_args(["--algo", "a3c"]).workers == [1, 2]
+    parsed = cli.parse_args(["train", "--algo", "ddpg", "--env", "multiwalker"])
+    assert parsed.algo == "ddpg" and parsed.env == "multiwalker"
+    argv = ["--algo", "a3c", "--workers", "1", "2", "--rounds", "3", "--baseline-rev", "X"]
+    assert bench_train._strip([*argv, "--json", "o.json", "--iterations", "2"]) == [
+        "--algo",
+        "a3c",
+        "--iterations",
+        "2",
+    ]
+
+
+def test_a_git_revision_runs_side_by_side(tmp_path):
+    head = subprocess.run(
+        ["git", "-C", str(bench_train._repo_root()), "rev-parse", "HEAD"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    if head.returncode != 0:
+        pytest.skip("not a git checkout")  # an installed copy has no revisions to compare
+    worktree = bench_train.prepare_worktree(head.stdout.strip(), tmp_path)
+    try:
+        inner = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
+        result = bench_train._subprocess_measure(inner, worktree, None)
+    finally:
+        bench_train.remove_worktree(worktree)
+    assert isinstance(result, dict), result
+    assert result["agent_steps_per_s"] > 0 and result["breakdown"]["sample"] > 0
+    assert not worktree.exists()
