@@ -46,6 +46,7 @@ from madrl_fast.actors import TorchActor
 from madrl_fast.algos.base import EnvSpec, LearnerConfig
 from madrl_fast.algos.offpolicy import (
     OFF_POLICY_METRICS,
+    NetPolicy,
     OffPolicyConfig,
     OffPolicyLearner,
     polyak_update,
@@ -157,18 +158,12 @@ class Critic(nn.Module):
         return self.rest(torch.cat([features, actions], dim=-1)).squeeze(-1)
 
 
-class ActorPolicy(nn.Module):
+class ActorPolicy(NetPolicy):
     """The actor as a scheme-style policy for ``TorchActor``: ``obs[E, A, ...] ->
     Deterministic``."""
 
-    recurrent = False
-
     def __init__(self, actor: Actor) -> None:
-        super().__init__()
-        self.actor = actor
-
-    def forward(self, obs: Tensor) -> Deterministic:
-        return Deterministic(self.actor(obs))
+        super().__init__(actor, Deterministic)
 
 
 class OUNoiseActor(TorchActor):

@@ -44,6 +44,7 @@ from madrl_fast.actors import TorchActor
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, is_int
 from madrl_fast.algos.offpolicy import (
     OFF_POLICY_METRICS,
+    NetPolicy,
     OffPolicyConfig,
     OffPolicyLearner,
     obs_dim,
@@ -137,17 +138,11 @@ class QNetwork(nn.Module):
         return self.net(obs.reshape(*lead, -1))
 
 
-class GreedyPolicy(nn.Module):
+class GreedyPolicy(NetPolicy):
     """The Q-network as a scheme-style policy for ``TorchActor``: ``obs[E, A, ...] -> Greedy``."""
 
-    recurrent = False
-
     def __init__(self, q: QNetwork) -> None:
-        super().__init__()
-        self.q = q
-
-    def forward(self, obs: Tensor) -> Greedy:
-        return Greedy(self.q(obs))
+        super().__init__(q, Greedy)
 
 
 def td_targets(

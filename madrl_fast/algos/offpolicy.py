@@ -128,6 +128,20 @@ def polyak_update(target: list[torch.Tensor], online: list[torch.Tensor], tau: f
             torch._foreach_lerp_(target, online, tau)
 
 
+class NetPolicy(nn.Module):
+    """A network as a scheme-style policy for ``TorchActor``: ``obs[E, A, ...] ->
+    head(net(obs))``, ``head`` a distribution-like wrapper of the network's output."""
+
+    recurrent = False
+
+    def __init__(self, net: nn.Module, head: Any) -> None:
+        super().__init__()
+        self.net, self.head = net, head
+
+    def forward(self, obs: torch.Tensor) -> Any:
+        return self.head(self.net(obs))
+
+
 class OffPolicyLearner:
     """The iteration of module docstring; a subclass supplies the networks
     (``_networks_state``), one gradient step (``_gradient_step``) and its exploring actor."""
