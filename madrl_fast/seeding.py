@@ -17,6 +17,8 @@ CURRICULUM_TRAIN_KEY = 5  # seed_for(seed, CURRICULUM_TRAIN_KEY, lesson)
 CURRICULUM_EVAL_KEY = 6  # seed_for(seed, CURRICULUM_EVAL_KEY, trial)
 CURRICULUM_SCHEDULE_KEY = 7  # seed_for(seed, CURRICULUM_SCHEDULE_KEY)
 CG_SUBSAMPLE_KEY = 8  # seed_for(seed, CG_SUBSAMPLE_KEY): PS-TRPO's --cg-subsample row draws
+# seed_for(seed, RAY_SAMPLING_KEY, iteration, worker): a Ray worker's draws, sampling "independent"
+RAY_SAMPLING_KEY = 9
 
 
 def seed_for(seed: int, *keys: int) -> int:

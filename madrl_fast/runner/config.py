@@ -65,6 +65,18 @@ class RunConfig:
     """Write checkpoint.pt every this many iterations (and always at the end)."""
     resume: str | None = None
     """Continue the run in this directory (its config.json wins, except run-control fields)."""
+    backend: Literal["local", "ray"] = "local"
+    """Where the envs step: in this process, or on Ray workers (num_workers Ray actors with
+    num_envs / num_workers envs each; pip install -e ".[ray]")."""
+    num_workers: int = 2
+    """backend ray: rollout workers (Ray actors, one CPU each); num_envs must be a multiple."""
+    ray_address: str | None = None
+    """backend ray: the cluster to join ("auto": the one `ray start` runs on this machine, or
+    HOST:6379 of its head); None = start a local Ray instance sized to this machine."""
+    ray_sampling: Literal["exact", "independent"] = "exact"
+    """backend ray: "exact" plays each worker's envs inside a batch as wide as the run's, so the
+    run is bit-for-bit the local one (inference cost num_envs per worker); "independent" plays
+    only its own envs with its own seeded draws (cost num_envs / num_workers; many workers)."""
     curriculum: str | None = None
     """Train on the curriculum over agent counts (paper Algorithm 2) with these lessons:
     KEY=a:b (inclusive range) or KEY=a,b,c, several keys varied together separated by ';' (e.g.
@@ -103,6 +115,10 @@ class RunConfig:
             or (is_int(self.iterations) and self.iterations >= 1),
             "progress": self.progress in ("auto", "bar", "lines", "off"),
             "time_budget_minutes": self.time_budget_minutes is None or self.time_budget_minutes > 0,
+            "backend": self.backend in ("local", "ray"),
+            "num_workers": is_int(self.num_workers) and self.num_workers >= 1,
+            "ray_sampling": self.ray_sampling in ("exact", "independent"),
+            "ray_address": self.ray_address is None or isinstance(self.ray_address, str),
         }
         for name, ok in checks.items():
             if not ok:
@@ -111,7 +127,17 @@ class RunConfig:
             raise ValueError(f"RunConfig.env: unknown task {self.env!r}; {mf.tasks()}")
         if self.algo not in ALGOS:
             raise ValueError(f"RunConfig.algo: unknown learner {self.algo!r}; {sorted(ALGOS)}")
+        if self.backend == "ray" and self.num_envs % self.num_workers:
+            raise ValueError(
+                f"RunConfig.num_envs: {self.num_envs} envs do not split over {self.num_workers} "
+                "Ray workers (num_envs must be a multiple of num_workers)"
+            )
         if self.curriculum is not None:
+            if self.backend == "ray":
+                raise ValueError(
+                    "RunConfig.backend: the curriculum steps its lessons' envs in this process; "
+                    "it does not run on Ray (use --backend local)"
+                )
             self._check_curriculum()
         if "local_ratio" in self.env_options or "shared_reward" in self.env_options:
             raise ValueError(
@@ -203,6 +229,7 @@ class RunConfig:
 # comes from RUN_DIR/config.json (changing them mid-run would break the continuation).
 RUN_CONTROL_FIELDS = (
     "iterations",
+    "ray_address",  # a resumed Ray run may join another cluster
     "time_budget_minutes",
     "eval_episodes",
     "eval_deterministic",

@@ -160,6 +160,15 @@ def curriculum_source(run: RunConfig, learner: Any, env: Any, reset_every: int) 
     )
 
 
+def _runner_source(run: RunConfig, env: Any, reset_every: int) -> Any:
+    """The source of a learner without its own: ``env`` in this process, or Ray workers."""
+    if run.backend == "ray":
+        from madrl_fast.sources.ray_workers import RaySource
+
+        return RaySource(run, env, reset_every, run.num_workers, run.ray_address, run.ray_sampling)
+    return LocalSource(env, run.seed, reset_every)
+
+
 def _default_run_dir(run: RunConfig) -> Path:
     stamp = datetime.now().strftime("%Y%m%d-%H%M%S")
     return Path("runs") / f"{run.env}-seed{run.seed}-{stamp}"
@@ -239,8 +248,13 @@ class Session:
         if run.curriculum is not None:
             self.source: Any = curriculum_source(run, learner, env, reset_every)
         elif make_source is None:
-            self.source = LocalSource(env, run.seed, reset_every)
+            self.source = _runner_source(run, env, reset_every)
             self.source.bind(learner.actor("stochastic"))
+        elif run.backend == "ray":
+            raise ValueError(
+                f"RunConfig.backend: --algo {run.algo} brings its own sample source (its "
+                "workers), which does not run on Ray; use --backend local"
+            )
         else:  # the learner's own source (algos.base.SourceContext), bound by the learner
             self.source = make_source(SourceContext(env, run.make_env, run.seed, reset_every))
         self.iteration, self.agent_steps, self.wall_time = 0, 0, 0.0
