@@ -7,6 +7,7 @@ nothing a run computes.
 from __future__ import annotations
 
 import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -86,7 +87,9 @@ def test_off_policy_learners_report_env_and_gradient_steps():
 def test_timing_changes_nothing_a_run_computes(tmp_path, capsys):
     def params(name: str) -> np.ndarray:
         run = RunConfig(
-            env_options=dict(x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5),
+            env_options=dict(
+                x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5, obs_range=3
+            ),
             num_envs=2,
             iterations=2,
             eval_episodes=1,
@@ -135,21 +138,24 @@ def test_arguments_are_checked_and_the_bench_entry_dispatches():
     ]
 
 
-def test_a_git_revision_runs_side_by_side(tmp_path):
-    head = subprocess.run(
-        ["git", "-C", str(bench_train._repo_root()), "rev-parse", "HEAD"],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
-    if head.returncode != 0:
-        pytest.skip("not a git checkout")  # an installed copy has no revisions to compare
-    worktree = bench_train.prepare_worktree(head.stdout.strip(), tmp_path)
-    try:
-        inner = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
-        result = bench_train._subprocess_measure(inner, worktree, None)
-    finally:
-        bench_train.remove_worktree(worktree)
+def test_a_measurement_runs_in_a_subprocess_from_a_package_root():
+    inner = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
+    result = bench_train._subprocess_measure(inner, bench_train._repo_root(), None)
     assert isinstance(result, dict), result
     assert result["agent_steps_per_s"] > 0 and result["breakdown"]["sample"] > 0
+    failed = bench_train._subprocess_measure([*inner, "--set", "no_such_field=1"], Path("."), None)
+    assert isinstance(failed, str) and "no_such_field" in failed
+
+
+def test_a_git_revision_is_checked_out_and_removed(tmp_path):
+    root = bench_train._repo_root()
+    head = subprocess.run(
+        ["git", "-C", str(root), "rev-parse", "HEAD"], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    worktree = bench_train.prepare_worktree(head, tmp_path, native=False)
+    try:
+        assert (worktree / "madrl_fast" / "bench" / "train.py").exists()
+        assert (worktree / "madrl_fast" / "runner" / "loop.py").exists()
+    finally:
+        bench_train.remove_worktree(worktree)
     assert not worktree.exists()

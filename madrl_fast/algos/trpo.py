@@ -113,6 +113,11 @@ class TRPOConfig(LearnerConfig):
                 raise ValueError(f"TRPOConfig.{name}: invalid value {getattr(self, name)!r}")
         if self.scheme == "centralized" and self.policy == "gru":
             raise ValueError("TRPOConfig.policy: scheme 'centralized' supports 'mlp' or 'cnn'")
+        if self.scheme == "concurrent" and self.cg_subsample < 1.0:
+            raise ValueError(
+                "TRPOConfig.cg_subsample: the concurrent scheme's per-agent step uses the whole "
+                f"batch; got {self.cg_subsample!r} (use 1.0, or scheme 'shared'/'centralized')"
+            )
 
     def check(self, spec: EnvSpec) -> None:
         shape = spec.observation_space.shape

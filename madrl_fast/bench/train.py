@@ -185,7 +185,11 @@ def measure(
     options = dict(args.learner_options)
     if workers is not None:
         options["workers"] = workers
-    learner = dataclasses.replace(default_learner_config(args.algo), **options)
+    defaults = default_learner_config(args.algo)
+    unknown = sorted(set(options) - {f.name for f in dataclasses.fields(defaults)})
+    if unknown:
+        raise ValueError(f"--set: {args.algo} has no config field(s) {unknown}")
+    learner = dataclasses.replace(defaults, **options)
     total = args.warmup + args.iterations
     timer = _timer()
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
@@ -273,8 +277,9 @@ def _repo_root() -> Path:
     return Path(__file__).resolve().parents[2]
 
 
-def prepare_worktree(rev: str, where: Path) -> Path:
-    """``git worktree add`` of ``rev`` under ``where``, with its native library in place."""
+def prepare_worktree(rev: str, where: Path, native: bool = True) -> Path:
+    """``git worktree add`` of ``rev`` under ``where``, with its native library in place
+    (``native=False``: without it, the checkout only)."""
     root = _repo_root()
     path = where / f"rev-{rev}"
     subprocess.run(
@@ -283,6 +288,8 @@ def prepare_worktree(rev: str, where: Path) -> Path:
         capture_output=True,
         text=True,
     )
+    if not native:
+        return path
     library = root / "madrl_fast" / "_madrl.abi3.so"
     same_native = (
         subprocess.run(
