@@ -7,7 +7,6 @@ nothing a run computes.
 from __future__ import annotations
 
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -143,8 +142,8 @@ def test_a_measurement_runs_in_a_subprocess_from_a_package_root():
     result = bench_train._subprocess_measure(inner, bench_train._repo_root(), None)
     assert isinstance(result, dict), result
     assert result["agent_steps_per_s"] > 0 and result["breakdown"]["sample"] > 0
-    failed = bench_train._subprocess_measure([*inner, "--set", "no_such_field=1"], Path("."), None)
-    assert isinstance(failed, str) and "no_such_field" in failed
+    with pytest.raises(ValueError, match="no_such_field"):
+        bench_train.measure(bench_train.parse_args([*inner, "--set", "no_such_field=1"]))
 
 
 def test_a_git_revision_is_checked_out_and_removed(tmp_path):
