@@ -306,11 +306,14 @@ def prepare_worktree(rev: str, where: Path, native: bool = True) -> Path:
 
 
 def remove_worktree(path: Path) -> None:
-    subprocess.run(
-        ["git", "-C", str(_repo_root()), "worktree", "remove", "--force", str(path)],
-        check=False,
-        capture_output=True,
-    )
+    """Removes the checkout and git's record of it (``prune`` drops only the records whose
+    directory is gone, as this one's is after an interrupted removal)."""
+    root = str(_repo_root())
+    git = ["git", "-C", root, "worktree"]
+    subprocess.run([*git, "remove", "--force", str(path)], check=False, capture_output=True)
+    if path.exists():
+        shutil.rmtree(path, ignore_errors=True)
+    subprocess.run([*git, "prune"], check=False, capture_output=True)
 
 
 def _subprocess_measure(
