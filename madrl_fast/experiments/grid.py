@@ -8,10 +8,12 @@ budget it has left, or just evaluated when none is left); nothing means a fresh 
 the others go on.  Ctrl-C reaches the children too (same process group): each stops after its
 iteration, checkpoints and evaluates, and a later call resumes what is left.
 
+A cell's budget counts CPU time (``--budget-clock cpu``: its process and PS-A3C's worker
+processes), so a cell that shares its core with other jobs trains as much as one on a core of
+its own, only slower; cells started before the grids did this keep their wall-clock budget.
 Each finished process of a cell adds ``{"wall_s", "cpu_s"}`` to the cell's
-``grid_sessions.json``: its wall time and the CPU time it and its waited-for children (PS-A3C's
-workers) used.  The budget is wall time, so a cell that shared its core with other jobs trained
-less than its budget says; the report shows each seed's CPU share to make that visible.
+``grid_sessions.json``: its wall time and the CPU time it and its waited-for children used;
+the report shows each seed's CPU share.
 """
 
 from __future__ import annotations
@@ -94,9 +96,23 @@ def status(out: Path, cell: Cell) -> CellStatus:
         from madrl_fast.runner.loop import read_checkpoint
 
         counters = read_checkpoint(directory / "checkpoint.pt")["runner"]
-        left = max(0.0, cell.budget_minutes - counters["wall_time_s"] / 60.0)
+        used = counters["wall_time_s"]
+        if _budget_clock(directory) == "cpu":
+            used = counters.get("cpu_time_s", used)
+        left = max(0.0, cell.budget_minutes - used / 60.0)
         return CellStatus(cell, directory, "resume", left, int(counters["iteration"]))
     return CellStatus(cell, directory, "new", cell.budget_minutes)
+
+
+def _budget_clock(directory: Path) -> str:
+    """The clock the cell's run counts its budget on (its config.json; "wall" before the
+    grids used CPU time)."""
+    try:
+        return json.loads((directory / "config.json").read_text())["run"].get(
+            "budget_clock", "wall"
+        )
+    except (OSError, ValueError, KeyError):
+        return "wall"
 
 
 SIGNAL_STOPS = ("SIGINT", "SIGTERM", "interrupted")
@@ -167,8 +183,8 @@ def _reap(child: subprocess.Popen) -> tuple[int, float] | None:
 def command(s: CellStatus, extra: tuple[tuple[str, str], ...]) -> list[str]:
     """The ``madrl_fast.train`` command that moves the cell on."""
     base = [sys.executable, "-m", "madrl_fast.train"]
-    if s.state == "new":
-        return base + s.cell.train_argv(str(s.run_dir), extra)
+    if s.state == "new":  # the budget in CPU time (module docstring); a resume keeps the clock
+        return base + s.cell.train_argv(str(s.run_dir), extra) + ["--budget-clock", "cpu"]
     control = tuple((k, v) for k, v in extra if k in RUN_CONTROL_FIELDS)
     args = ["--resume", str(s.run_dir), "--progress", "lines"]
     if s.minutes_left > 0.01:

@@ -51,6 +51,11 @@ class RunConfig:
     """Run directory; None = runs/<env>-seed<seed>-<timestamp>."""
     time_budget_minutes: float | None = None
     """Stop before an iteration that would end past this budget, then checkpoint + evaluate."""
+    budget_clock: Literal["wall", "cpu"] = "wall"
+    """What the time budget counts: wall time, or the CPU time of this run's processes (with
+    PS-A3C's worker processes), so a run sharing its cores with other jobs trains as much as on
+    cores of its own (the experiment grids use "cpu"; not with the Ray backend).  Fixed at the
+    run's start: a resumed run keeps its clock."""
     eval_episodes: int = 50
     """Episodes of the final evaluation (spec 5.8: 50 runs)."""
     eval_deterministic: bool = False
@@ -115,6 +120,7 @@ class RunConfig:
             or (is_int(self.iterations) and self.iterations >= 1),
             "progress": self.progress in ("auto", "bar", "lines", "off"),
             "time_budget_minutes": self.time_budget_minutes is None or self.time_budget_minutes > 0,
+            "budget_clock": self.budget_clock in ("wall", "cpu"),
             "backend": self.backend in ("local", "ray"),
             "num_workers": is_int(self.num_workers) and self.num_workers >= 1,
             "ray_sampling": self.ray_sampling in ("exact", "independent"),
@@ -127,6 +133,11 @@ class RunConfig:
             raise ValueError(f"RunConfig.env: unknown task {self.env!r}; {mf.tasks()}")
         if self.algo not in ALGOS:
             raise ValueError(f"RunConfig.algo: unknown learner {self.algo!r}; {sorted(ALGOS)}")
+        if self.backend == "ray" and self.budget_clock == "cpu":
+            raise ValueError(
+                "RunConfig.budget_clock: 'cpu' counts this machine's processes, not Ray's "
+                "workers; use budget_clock 'wall' with --backend ray"
+            )
         if self.backend == "ray" and self.num_envs % self.num_workers:
             raise ValueError(
                 f"RunConfig.num_envs: {self.num_envs} envs do not split over {self.num_workers} "

@@ -49,6 +49,7 @@ from madrl_fast import timing
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, SourceContext, learner_class
 from madrl_fast.curriculum import DirichletSchedule
 from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_all
+from madrl_fast.runner.clock import budget_clock, cpu_seconds
 from madrl_fast.runner.config import RUN_CONTROL_FIELDS, RunConfig
 from madrl_fast.runner.files import (
     json_default,
@@ -239,6 +240,7 @@ class Session:
         torch_threads_before: int,
     ) -> None:
         self.session_start = time.perf_counter()
+        self.session_cpu_start = cpu_seconds()  # for budget_clock "cpu"
         self.run_config, self.learner_config, self.learner = run, learner_config, learner
         self.env, self.run_dir, self.checkpoint = env, run_dir, checkpoint
         self._threads_before = torch_threads_before
@@ -258,6 +260,7 @@ class Session:
         else:  # the learner's own source (algos.base.SourceContext), bound by the learner
             self.source = make_source(SourceContext(env, run.make_env, run.seed, reset_every))
         self.iteration, self.agent_steps, self.wall_time = 0, 0, 0.0
+        self.cpu_time = 0.0  # CPU seconds of the iterations (the grid's budget under "cpu")
 
     def _source_fields(self) -> tuple[str, ...]:
         """The columns the source adds to each metrics row (a curriculum's lesson and scores)."""
@@ -269,6 +272,7 @@ class Session:
         counters = checkpoint["runner"]
         self.iteration, self.agent_steps = counters["iteration"], counters["agent_steps"]
         self.wall_time = counters["wall_time_s"]
+        self.cpu_time = counters.get("cpu_time_s", 0.0)  # absent in older checkpoints
         self.source.load_state_dict(checkpoint["source"])
 
     def _checkpoint(self, clock: float) -> None:
@@ -280,6 +284,7 @@ class Session:
                     "iteration": self.iteration,
                     "agent_steps": self.agent_steps,
                     "wall_time_s": clock,
+                    "cpu_time_s": self.cpu_time,
                 },
                 "learner": self.learner.state_dict(),
                 "source": self.source.state_dict(),
@@ -370,7 +375,10 @@ class Session:
         run, learner, source = self.run_config, self.learner, self.source
         limit = run.iteration_limit
         budget_s = math.inf if run.time_budget_minutes is None else 60 * run.time_budget_minutes
-        last_iteration_s = 0.0
+        # The budget's clock (RunConfig.budget_clock) and this session's start on it.
+        clock = budget_clock(run.budget_clock)
+        started = self.session_start if run.budget_clock == "wall" else self.session_cpu_start
+        last_iteration_s = 0.0  # on the budget's clock
         stop_reason = "iterations"
         progress = Progress(
             run.progress,
@@ -387,13 +395,13 @@ class Session:
                 if stop.requested:
                     stop_reason = stop.signal_name or "interrupted"
                     break
-                if time.perf_counter() - self.session_start + last_iteration_s > budget_s:
+                if clock() - started + last_iteration_s > budget_s:
                     stop_reason = "time_budget"
                     break
                 if getattr(source, "finished", False):  # a curriculum's stop rule passed
                     stop_reason = "curriculum_done"
                     break
-                t_start = time.perf_counter()
+                t_start, cpu_start = time.perf_counter(), cpu_seconds()
                 with timing.section("sample"):
                     batch = source.collect(self.steps)
                 with timing.section("update"):
@@ -401,7 +409,9 @@ class Session:
                 self.iteration += 1
                 self.agent_steps += batch.agent_steps
                 loop_s = time.perf_counter() - t_start
+                cpu_s = cpu_seconds() - cpu_start
                 self.wall_time += loop_s
+                self.cpu_time += cpu_s
                 row = {
                     "iteration": self.iteration,
                     "agent_steps": self.agent_steps,
@@ -425,7 +435,7 @@ class Session:
                     self.wall_time += time.perf_counter() - t_save
                 with timing.section("logging"):
                     log_scalars(writer, row)
-                    last_iteration_s = loop_s
+                    last_iteration_s = loop_s if run.budget_clock == "wall" else cpu_s
                     progress.update(row, batch.global_returns, loop_s)
                 timing.iteration_done()  # the breakdown's record of this iteration
         except KeyboardInterrupt:
