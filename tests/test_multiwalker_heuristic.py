@@ -1,14 +1,16 @@
-"""The Multi-Walker gait controller (spec 3.10): phase machine by hand, and against a random
-policy in both presets."""
+"""The Multi-Walker gait controller: phase machine by hand (classic and Box2D 2.4 constants), and
+statistically against random play and zero actions in both presets."""
 
 from __future__ import annotations
+
+import dataclasses
 
 import numpy as np
 import pytest
 
 import madrl_fast as mf
 from madrl_fast.heuristics import RandomPolicy, make_policy
-from madrl_fast.heuristics.multiwalker import MultiwalkerHeuristic
+from madrl_fast.heuristics.multiwalker import GAITS, GaitParams, MultiwalkerHeuristic
 
 
 def push_off_obs() -> np.ndarray:
@@ -21,12 +23,14 @@ def push_off_obs() -> np.ndarray:
     return obs
 
 
-def test_phase_machine_by_hand() -> None:
+def test_classic_phase_machine_by_hand() -> None:
     # First call: stay -> put down (hip 1 < 0.1) -> push off (leg 0 touches), in one call.
     # Targets then: hip0 0.1 (from put down), knee0 min(0.5, 0.1), knee1 1.0; no hip1 target.
     first = np.array([0.5 * 0.9 * 0.1, 0.5 * 4 * (0.1 - 0.5), 0.0, min(0.5 * 4 * 0.8, 1.0)])
     obs = push_off_obs()
-    stateful, stateless = MultiwalkerHeuristic(1, 1), MultiwalkerHeuristic(1, 1, ref_stateless=True)
+    stateful = MultiwalkerHeuristic(1, 1, gait="classic")
+    stateless = MultiwalkerHeuristic(1, 1, ref_stateless=True)
+    assert stateless.gait == GAITS["classic"]  # REF's controller: spec 3.10's constants
     np.testing.assert_allclose(stateful(obs)[0, 0], first, rtol=1e-6)
     np.testing.assert_allclose(stateless(obs)[0, 0], first, rtol=1e-6)
     assert stateful.phase[0, 0] == MultiwalkerHeuristic.PUSH_OFF
@@ -40,8 +44,8 @@ def test_phase_machine_by_hand() -> None:
     assert stateful.phase[0, 0] == MultiwalkerHeuristic.STAY and stateful.moving[0, 0] == 1
 
 
-def test_posture_terms_and_reset_mask() -> None:
-    policy = MultiwalkerHeuristic(2, 3)
+def test_classic_posture_terms_and_reset_mask() -> None:
+    policy = MultiwalkerHeuristic(2, 3, gait="classic")
     obs = np.zeros((2, 3, 31), np.float32)
     obs[..., 0], obs[..., 1], obs[..., 3] = 0.2, 0.1, 0.01  # hull angle, angular speed, v_y
     obs[..., 9] = 0.5  # supporting hip above 0.1: stays on one leg
@@ -58,6 +62,55 @@ def test_posture_terms_and_reset_mask() -> None:
     assert (policy.phase[1] == MultiwalkerHeuristic.STAY).all() and (policy.moving[1] == 0).all()
     with pytest.raises(ValueError, match="leading shape"):
         policy(np.zeros((1, 3, 31)))
+
+
+def test_box2d24_gait_by_hand() -> None:
+    g = GAITS["box2d24"]
+    assert MultiwalkerHeuristic(1, 1).gait == g  # the default
+    obs = push_off_obs()  # supporting hip 0.05 < behind, leg 0 on the ground
+    obs[0, 0, 0], obs[0, 0, 1], obs[0, 0, 2] = 0.1, 0.2, 0.3  # hull angle, spin, v_x
+    obs[0, 0, 4] = 0.1  # moving hip not yet swung past g.swung (0.2): stays on one leg
+    policy = MultiwalkerHeuristic(1, 1)
+    a = policy(obs)[0, 0]
+    assert policy.phase[0, 0] == MultiwalkerHeuristic.STAY
+    pitch_target = g.lean_per_speed * (0.3 - g.lean_speed)
+    pitch = -(g.pitch_gain * (pitch_target - 0.1) - g.pitch_damping * 0.2)
+    knee1 = g.support_knee  # the supporting knee's target starts at its ceiling
+    want = g.action_scale * np.array(
+        [
+            g.hip_gain * (g.swing_hip - 0.1) + pitch,
+            g.knee_gain * (g.swing_knee - 0.5),
+            pitch,
+            g.knee_gain * (knee1 - 0.2),
+        ]
+    )
+    np.testing.assert_allclose(a, np.clip(want, -1, 1), rtol=1e-5)
+    obs[0, 0, 4] = 0.3  # swung: put down, and leg 0 touches, so push off in the same call
+    obs[0, 0, 2] = 0.1  # (slower than swap_speed * speed, which would swap the legs at once)
+    policy(obs)
+    assert policy.phase[0, 0] == MultiwalkerHeuristic.PUSH_OFF
+    assert policy.knee[0, 0] == pytest.approx(0.5)  # min(moving knee 0.5, support_knee 0.8)
+
+
+def test_gait_argument() -> None:
+    custom = dataclasses.replace(GAITS["classic"], speed=0.2)
+    assert MultiwalkerHeuristic(1, 1, gait=custom).gait.speed == 0.2
+    with pytest.raises(ValueError, match="gait must be one of"):
+        MultiwalkerHeuristic(1, 1, gait="fast")
+    with pytest.raises(TypeError, match="gait must be a str or a GaitParams"):
+        MultiwalkerHeuristic(1, 1, gait={"speed": 0.2})
+    assert isinstance(GAITS["box2d24"], GaitParams)
+
+
+class ZeroPolicy:
+    def __init__(self, env) -> None:
+        self.shape = (env.num_envs, env.num_agents, 4)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(self.shape, np.float32)
+
+    def reset(self, mask=None) -> None:
+        pass
 
 
 def evaluate(env, policy, episodes: int) -> tuple[float, float, float]:
@@ -82,6 +135,20 @@ def evaluate(env, policy, episodes: int) -> tuple[float, float, float]:
     return r.mean(), r.std(ddof=1) / np.sqrt(episodes), float(np.mean(progress[:episodes]))
 
 
+def test_heuristic_beats_random_and_zero_actions_in_the_paper_preset() -> None:
+    # 64 episodes (python -m madrl_fast.demo multiwalker --preset paper): the gait about +27
+    # (s.e. 4.3, most episodes reach the end of the course), random play -49 (2.6), zero actions
+    # -44 (1.1), the classic constants -68 (2.4).  With 16 episodes each s.e. doubles; the
+    # 3-s.e. margins on both sides still leave about 30 points to spare.
+    with mf.make("multiwalker", num_envs=16, preset="paper") as env:
+        heur = evaluate(env, make_policy(env), 16)
+        rand = evaluate(env, RandomPolicy(env, seed=1), 16)
+        zero = evaluate(env, ZeroPolicy(env), 16)
+    assert heur[0] - 3 * heur[1] > rand[0] + 3 * rand[1], (heur, rand)
+    assert heur[0] - 3 * heur[1] > zero[0] + 3 * zero[1], (heur, zero)
+    assert heur[2] > 8.0, heur  # metres: most of the 11.7 m course
+
+
 def test_heuristic_beats_random_in_the_pettingzoo_preset() -> None:
     with mf.make("multiwalker", num_envs=16, preset="pettingzoo", max_cycles=300) as env:
         heur = evaluate(env, make_policy(env), 32)
@@ -89,13 +156,9 @@ def test_heuristic_beats_random_in_the_pettingzoo_preset() -> None:
     assert heur[0] - 2 * heur[1] > rand[0] + 2 * rand[1], (heur, rand)
 
 
-# In the paper preset the -100 per fallen walker dominates the return and every walker falls
-# sooner or later, so neither controller's return is clearly above random's there; what REF's
-# stateless gait does achieve is carrying the package forward.  The persistent gait walks
-# backwards there, and that is the physics, not a kernel bug: REF's zero-action reset step
-# leaves each walker crouched on both feet, the controller's first call goes straight to "push
-# off", and the supporting knee's motor (~33 N m) cannot straighten the loaded knee, so no step
-# is taken (see test_persistent_gait_after_the_reset_step below).
+# REF's stateless gait carries the package forward in the paper preset, though its return is
+# no better than random play's; the classic constants with persistent phases walk backwards
+# there (see test_classic_gait_after_the_reset_step below).
 @pytest.mark.parametrize(
     "preset, options",
     [("pettingzoo", {}), ("paper", dict(ref_stateless=True))],
@@ -107,7 +170,7 @@ def test_heuristic_moves_the_package_forward(preset: str, options: dict) -> None
     assert heur[2] > 0.5 and heur[2] > rand[2] + 0.5, (heur, rand)
 
 
-def test_persistent_gait_after_the_reset_step() -> None:
+def test_classic_gait_after_the_reset_step() -> None:
     # Paper preset, REF's reset: one zero-action step leaves every walker on both feet, knees
     # bent (-0.14 rad) under the hull and the package; the supporting hip (leg 1) is within
     # 0.1 of its as-built pose.  The first call therefore runs stay -> put down -> push off at
@@ -120,10 +183,14 @@ def test_persistent_gait_after_the_reset_step() -> None:
         obs, _ = env.reset(seed=0)
         assert (obs[..., [8, 13]] == 1).all()  # both lower legs on the ground
         assert (obs[..., 9] < 0.1).all() and (np.abs(obs[..., [6, 11]] - 0.86) < 0.02).all()
-        policy = MultiwalkerHeuristic(4, 2)
+        policy = MultiwalkerHeuristic(4, 2, gait="classic")
         action = policy(obs)
         assert (policy.phase == MultiwalkerHeuristic.PUSH_OFF).all()
         assert (action[..., 3] > 0.3).all() and (action[..., 1] == -1).all()
         after, *_ = env.step(action)
+        # The Box2D 2.4 gait's first call waits for the swing instead: no push-off yet.
+        tuned = MultiwalkerHeuristic(4, 2)
+        tuned(obs)
+        assert (tuned.phase == MultiwalkerHeuristic.STAY).all()
     knee1 = after[..., 11] - 1.0
     assert (knee1 < -0.3).all() and (knee1 < -0.8).mean() > 0.5, knee1
