@@ -56,7 +56,7 @@ extern "C" {
 #endif
 
 // BEGIN_CDEF
-#define MADRL_ABI_VERSION 4
+#define MADRL_ABI_VERSION 5
 
 #define MADRL_OK 0
 #define MADRL_ERR_ARG 1
@@ -215,6 +215,14 @@ typedef struct MadrlWaterworldConfig {
   uint8_t ref_sensor_radius;
   uint8_t ref_obstacle_no_pushout;
   uint8_t clip_actions;
+  /* dynamics 1: PettingZoo waterworld_v4's physics (waterworld_v4.hpp); the fields below are
+   * read only there.  Speeds are then per second and action_scale is the maximum thrust. */
+  int32_t dynamics; /* 0 REF, 1 v4 */
+  float pursuer_speed;
+  uint8_t v4_touch_separation_capture;
+  uint8_t v4_double_last_thrust;
+  uint8_t v4_spawn_in_obstacle;
+  uint8_t v4_fixed_obstacle_body;
 } MadrlWaterworldConfig;
 
 typedef struct MadrlWaterworldDims {
@@ -241,9 +249,12 @@ typedef struct MadrlWaterworldStepOut {
   int32_t* episode_length;      /* [num_envs] */
   int32_t* episode_food;        /* [num_envs] food items caught in the episode */
   int32_t* episode_poison;      /* [num_envs] poison items caught in the episode */
+  int32_t* episode_wall_bounces;     /* [num_envs] v4: contacts begun with a wall (REF: 0) */
+  int32_t* episode_obstacle_bounces; /* [num_envs] v4: contacts begun with the obstacle */
 } MadrlWaterworldStepOut;
 
-/* State of one env, caller-owned float64 arrays of (x, y) pairs: obstacle[2],
+/* State of one env, caller-owned float64 arrays of (x, y) pairs in arena units (v4: velocities
+ * per second; set_state there also restarts contacts and touch counters): obstacle[2],
  * pursuer_pos/vel[n_agents * 2], food_pos/vel[n_evaders * 2], poison_pos/vel[n_poison * 2]. */
 typedef struct MadrlWaterworldState {
   double* obstacle;

@@ -1,4 +1,6 @@
-// waterworld.cpp -- batched Waterworld kernel (spec section 2, the REF dynamics of the paper).
+// waterworld.cpp -- batched Waterworld kernel (spec section 2, the REF dynamics of the paper;
+// configs with dynamics = 1 get waterworld_v4's instead, waterworld_v4.hpp, through
+// WaterworldAnyWorld at the bottom).
 //
 // WaterworldWorld is one env: the obstacle, pursuers, food and poison with positions and velocities
 // in the unit square, its RNG and its episode's catch counts; the batch machinery is
@@ -15,6 +17,7 @@
 #include <cstring>
 #include <limits>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 #if defined(__SSE2__)
@@ -22,6 +25,7 @@
 #endif
 
 #include "common.hpp"
+#include "waterworld_v4.hpp"
 
 namespace madrl {
 namespace {
@@ -1059,12 +1063,96 @@ void RequireStateArrays(const MadrlWaterworldState* state) {
   RequireNotNull(state->poison_vel, "state->poison_vel");
 }
 
+// One env of either dynamics (the config's `dynamics`): the REF world above or waterworld_v4's
+// (waterworld_v4.hpp).  Batch sees one world type; each call goes to the one that exists.
+class WaterworldAnyWorld : public BatchWorld {
+ public:
+  using Config = MadrlWaterworldConfig;
+  using StepOut = MadrlWaterworldStepOut;
+  using Shared = RayFan;
+  using Inputs = WaterworldWorld::Inputs;
+
+  static bool IsV4(const Config& c) { return c.dynamics == 1; }
+  static void ValidateConfig(const Config& c) {
+    Require(c.dynamics == 0 || c.dynamics == 1, "dynamics must be 0 (REF) or 1 (v4)");
+    WaterworldWorld::ValidateConfig(c);
+    if (IsV4(c)) WaterworldV4World::ValidateConfig(c);
+  }
+  static int NumAgents(const Config& c) { return c.n_pursuers; }
+  static int ObsDim(const Config& c) {
+    return IsV4(c) ? WaterworldV4World::ObsDim(c) : WaterworldWorld::ObsDim(c);
+  }
+  static void CheckInputs(const Config& c, const Inputs& in) { WaterworldWorld::CheckInputs(c, in); }
+  static void CheckStepOut(const StepOut& out) {
+    WaterworldWorld::CheckStepOut(out);
+    RequireOutput(out.episode_wall_bounces, "episode_wall_bounces");
+    RequireOutput(out.episode_obstacle_bounces, "episode_obstacle_bounces");
+  }
+
+  WaterworldAnyWorld(const Config& cfg, const RayFan& rays) : n_pursuers_(cfg.n_pursuers) {
+    if (IsV4(cfg))
+      v4_.emplace(cfg);
+    else
+      ref_.emplace(cfg, rays);
+  }
+
+  void Seed(uint64_t seed, uint64_t index) {
+    if (v4_) v4_->Seed(seed, index);
+    else ref_->Seed(seed, index);
+  }
+  void Reset(float* rows) {
+    if (v4_) v4_->Reset(rows);
+    else ref_->Reset(rows);
+  }
+  WaterworldOutcome Step(const Inputs& in, int env, float* rows) {
+    if (!v4_) return ref_->Step(in, env, rows);
+    const auto o = v4_->Step(in.actions + 2 * static_cast<size_t>(env) * n_pursuers_, rows);
+    WaterworldOutcome outcome;
+    outcome.terminated = o.terminated;
+    outcome.truncated = o.truncated;
+    outcome.food = o.food;
+    outcome.poison = o.poison;
+    return outcome;
+  }
+  const double* local_rewards() const { return v4_ ? v4_->local_rewards() : ref_->local_rewards(); }
+  double global_reward() const { return v4_ ? v4_->global_reward() : ref_->global_reward(); }
+  void WriteStep(int env, const WaterworldOutcome& outcome, const StepOut& out) const {
+    out.food_caught[env] = outcome.food;
+    out.poison_caught[env] = outcome.poison;
+  }
+  void WriteEpisode(int env, const StepOut& out) const {
+    if (v4_) {
+      out.episode_food[env] = v4_->episode_food();
+      out.episode_poison[env] = v4_->episode_poison();
+      out.episode_wall_bounces[env] = v4_->episode_wall_bounces();
+      out.episode_obstacle_bounces[env] = v4_->episode_obstacle_bounces();
+    } else {
+      ref_->WriteEpisode(env, out);
+      out.episode_wall_bounces[env] = 0;
+      out.episode_obstacle_bounces[env] = 0;
+    }
+  }
+  void GetState(MadrlWaterworldState* s) const {
+    if (v4_) v4_->GetState(s);
+    else ref_->GetState(s);
+  }
+  void SetState(const MadrlWaterworldState& s, float* rows) {
+    if (v4_) v4_->SetState(s, rows);
+    else ref_->SetState(s, rows);
+  }
+
+ private:
+  size_t n_pursuers_;
+  std::optional<WaterworldWorld> ref_;
+  std::optional<WaterworldV4World> v4_;
+};
+
 }  // namespace
 }  // namespace madrl
 
 // The handle: config, ray tables, worlds, statistics and pool (common.hpp).  Never copied or
 // moved: worlds hold references into it.
-struct MadrlWaterworld : madrl::Batch<madrl::WaterworldWorld> {
+struct MadrlWaterworld : madrl::Batch<madrl::WaterworldAnyWorld> {
   using Batch::Batch;
 };
 

@@ -59,6 +59,9 @@ class BenchSpec:
 
     default_config: dict[str, Any]
     """The configuration of the sweep (and the default of the ratios)."""
+    preset_configs: dict[str, dict[str, Any]] | None = None
+    """Per preset, the sweep's configuration where it is not ``default_config`` (e.g. a preset
+    benchmarked on its own defaults)."""
     preset: str | None = None
     """The preset the benchmark runs by default (None: the task's first preset)."""
     large_config: dict[str, Any] | None = None
@@ -180,8 +183,8 @@ register(
         id="waterworld",
         env="madrl_fast.envs.waterworld:WaterworldEnv",
         config="madrl_fast.envs.waterworld:WaterworldConfig",
-        presets=("paper",),
-        adapter_preset="paper",
+        presets=("paper", "pettingzoo"),
+        adapter_preset="pettingzoo",
         heuristic="madrl_fast.heuristics.waterworld:make_heuristic",
         pettingzoo=PettingZooCounterpart(
             module="pettingzoo.sisl.waterworld_v4",
@@ -189,18 +192,23 @@ register(
             release=("pettingzoo==1.25.0", "pymunk>=6,<7"),
             shared=("numpy", "gymnasium", "cffi", "pygame", "scipy"),
             env_var="MADRL_PZ_WATERWORLD_PATH",
-            note="throughput on equal counts (semantics differ: v4 is a physics-engine rewrite)",
+            note=(
+                "the pettingzoo preset is waterworld_v4 itself; the paper preset only shares "
+                "its counts (v4 is a physics-engine rewrite)"
+            ),
             versions=("pettingzoo", "pymunk"),
         ),
         bench=BenchSpec(
-            # The paper preset, spelled out.
+            # The paper preset, spelled out; waterworld_v4 (pettingzoo) on its own defaults.
             default_config=dict(n_pursuers=8, n_evaders=10, n_poison=10, n_coop=4, n_sensors=30),
+            preset_configs={"pettingzoo": {}},
             large_config=dict(n_pursuers=100, n_evaders=200, n_poison=200),
             large_target=3.0,
         ),
         native_kernel="waterworld",
         test_configs=(
             dict(preset="paper", n_pursuers=3, n_evaders=3, n_poison=3, n_coop=2, max_cycles=12),
+            dict(preset="pettingzoo", n_pursuers=3, n_evaders=3, n_poison=3, max_cycles=12),
         ),
     )
 )

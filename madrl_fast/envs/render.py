@@ -71,6 +71,37 @@ def waterworld_frame(
     return frame
 
 
+def waterworld_v4_frame(
+    state,
+    radius: float,
+    obstacle_radius: float,
+    n_sensors: int,
+    sensor_range: float,
+    size: int = 750,
+) -> np.ndarray:
+    """waterworld_v4's picture (750 x 750, y up): each pursuer's black sensor rays and its
+    purple-blue disc, food green, poison red, then the grey-teal obstacle on top."""
+    frame = np.full((size, size, 3), 255, np.uint8)
+
+    def px(x: float, y: float) -> tuple[float, float]:
+        return x * size, (1.0 - y) * size
+
+    angles = 2 * np.pi * np.arange(n_sensors) / n_sensors
+    for x, y in state.pursuer_pos:
+        for a in angles:
+            end = px(x + sensor_range * np.cos(a), y + sensor_range * np.sin(a))
+            draw_segment(frame, *px(x, y), *end, BLACK)
+        fill_disc(frame, *px(x, y), radius * size, (101, 104, 249))
+    for group, r, color in (
+        (state.food_pos, 2 * radius, (145, 250, 116)),
+        (state.poison_pos, 0.75 * radius, (238, 116, 106)),
+    ):
+        for x, y in group:
+            fill_disc(frame, *px(x, y), max(r * size, 1.5), color)
+    fill_disc(frame, *px(*state.obstacle), obstacle_radius * size, (120, 176, 178))
+    return frame
+
+
 def pursuit_frame(
     obstacles: np.ndarray,
     pursuer_xy: np.ndarray,

@@ -1,9 +1,11 @@
 """Waterworld: pursuers in the unit square catch food and avoid poison (spec section 2).
 
-``make("waterworld", num_envs=..., preset="paper", **options)`` builds a :class:`WaterworldEnv`;
-every option is a field of :class:`WaterworldConfig`.  The ``paper`` preset is the original
-release with the paper runner's settings (8 pursuers, 10 food, 10 poison, ``n_coop`` 4, 30
-sensors of range 0.2, food +10, poison -1, encounter 0.01, random obstacle placement).
+``make("waterworld", num_envs=..., preset="paper" | "pettingzoo", **options)`` builds a
+:class:`WaterworldEnv`; every option is a field of :class:`WaterworldConfig`.  The ``paper``
+preset is the original release with the paper runner's settings (8 pursuers, 10 food, 10
+poison, ``n_coop`` 4, 30 sensors of range 0.2, food +10, poison -1, encounter 0.01, random
+obstacle placement).  The ``pettingzoo`` preset is PettingZoo's waterworld_v4 (``dynamics="v4"``,
+its physics-engine rewrite, removed from PettingZoo after 1.25): see "waterworld_v4" below.
 
 Action (``Box(-1, 1, (2,))`` per pursuer): an acceleration; ``action_scale · a`` is added to the
 velocity (REF does not clip; ``clip_actions=True`` does).  Observation of pursuer ``i`` with
@@ -35,11 +37,53 @@ half-width is the pursuer's radius, so the obstacle is almost never seen),
 ``ref_obstacle_no_pushout`` (objects inside the obstacle are not pushed out).  REF semantics kept
 by the preset: ``team_reward_sum`` and ``reset_advances_one_step`` (reset returns the observation
 after one zero-action step).  Poison starts with the food speed at reset (REF; both 0.01).
+
+waterworld_v4 (``preset="pettingzoo"``, spec section 2.7)
+----------------------------------------------------------
+Defaults as waterworld_v4: 2 pursuers, 5 food, 10 poison, ``n_coop`` 1, 30 sensors of range 0.2,
+radius 0.015, obstacle radius 0.1 at (0.5, 0.5), thrust at most 0.5, pursuer speed 0.2, food
+and poison speed 0.1, food 10, poison -1, encounter 0.01, thrust penalty -0.5, local ratio 1,
+``max_cycles`` 500.  waterworld_v4's option names are accepted with this dynamics:
+``n_poisons`` (``n_poison``), ``pursuer_max_accel`` (``action_scale``), ``thrust_penalty``
+(``control_penalty``), ``obstacle_coord`` (``None`` for a random obstacle at every reset, or one
+``(x, y)``: ``obstacle_x`` / ``obstacle_y``) and ``n_obstacles`` (must be 1).
+
+The arena is 750 physics units square with one physics step of 1/15 s per cycle, no damping.
+A pursuer's action (clipped to [-1, 1]) times ``action_scale``, rescaled to norm at most
+``action_scale``, is added (x 750) to its velocity, which is then clipped per axis to
+±``pursuer_speed`` (arena units per second).  Every circle bounces off the walls (restitution
+0.999) and the obstacle (restitution 1) through contact impulses; pursuers, food and poison never
+collide with each other but report contacts: a pursuer touching poison is poisoned (-1) and the
+poison respawns; food follows v4's touch counter (below).  Food and poison start with velocities
+uniform per axis in ±speed and respawn away from the obstacle.  Observation (``8K + 2`` = 242
+values, bounds ±√2): per ray the obstacle distance, the barrier (the share of the ray inside the
+arena), food distance and relative speed, poison distance and speed, other pursuers' distance
+and speed, then touching-food and poisoned flags.  Distances are projections over the range,
+clipped to [0, 1], 1 when nothing is sensed (the ray must pass within the object's radius);
+speeds are the relative velocity along the ray over the sum of the two maximum speeds, 0 when
+nothing is sensed; a lone pursuer's pursuer channels are 0.  Reward per cycle: ``thrust_penalty
+· ‖thrust‖`` + food · captures + encounter · (food items touched) + poison · poisonings, mixed
+with ``local_ratio`` against the mean.  ``info["episode"]`` adds ``wall_bounces`` and
+``obstacle_bounces`` (contacts begun with a wall or the obstacle, all bodies).  The state
+(``get_state``) is in arena units, velocities per second.
+
+v4's quirks, each a flag on by default in this preset (off is the fixed behaviour):
+``v4_touch_separation_capture`` (a food item's counter rises on every touch, paying the pursuer
+whose touch reaches ``n_coop``; on a separation it falls while below ``n_coop``, else it resets
+to 0, pays the separating pursuer and respawns the item, so ``n_coop`` 1 pays twice and later
+separations drive the counter negative; off: every toucher is paid once when the count reaches
+``n_coop`` and the item respawns at once), ``v4_double_last_thrust`` (the last pursuer's thrust
+penalty is counted a second time in the cycle reward), ``v4_spawn_in_obstacle`` (the first
+spawns of an episode ignore the obstacle, which then pushes them out), ``v4_fixed_obstacle_body``
+(the obstacle's physical radius is 0.1 whatever ``obstacle_radius``, which only sensing and
+respawns use).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -62,6 +106,8 @@ from madrl_fast.envs.native_env import NativeVecEnv
 
 ACTION_DIM = 2
 MAX_SPEED = 1e6  # bound of the speed scales and of state velocities (arena units per step)
+V4_MAX_SPEED = 1e3  # bound of the v4 speeds (arena units per second)
+DYNAMICS = {"ref": 0, "v4": 1}  # the C config's `dynamics`
 
 
 @dataclass(frozen=True)
@@ -124,14 +170,72 @@ class WaterworldConfig:
     """REF bug: objects overlapping the obstacle are not pushed out."""
     clip_actions: bool = False
     """Clip actions to [-1, 1] (REF does not)."""
+    dynamics: str = "ref"
+    """``"ref"``: the paper's release; ``"v4"``: PettingZoo waterworld_v4's physics (speeds per
+    second, ``action_scale`` the maximum thrust, ``control_penalty`` times its norm)."""
+    pursuer_speed: float = 0.2
+    """v4: per-axis pursuer speed cap, arena units per second."""
+    v4_touch_separation_capture: bool = False
+    """v4 quirk: food is paid on touch and on separation, with a counter that can go negative."""
+    v4_double_last_thrust: bool = False
+    """v4 quirk: the last pursuer's thrust penalty is counted twice."""
+    v4_spawn_in_obstacle: bool = False
+    """v4 quirk: an episode's first spawns may overlap the obstacle."""
+    v4_fixed_obstacle_body: bool = False
+    """v4 quirk: the obstacle's physical radius is 0.1 whatever ``obstacle_radius``."""
 
     @property
     def obs_dim(self) -> int:
-        per_ray = 7 if self.speed_features else 4
+        if self.dynamics == "v4":
+            per_ray = 8 if self.speed_features else 5
+        else:
+            per_ray = 7 if self.speed_features else 4
         return per_ray * self.n_sensors + 2 + int(self.include_id)
 
 
-PRESETS: dict[str, WaterworldConfig] = {"paper": WaterworldConfig()}
+PRESETS: dict[str, WaterworldConfig] = {
+    "paper": WaterworldConfig(),
+    # waterworld_v4 of PettingZoo 1.25, its defaults.
+    "pettingzoo": WaterworldConfig(
+        n_pursuers=2,
+        n_evaders=5,
+        n_poison=10,
+        n_coop=1,
+        obstacle_radius=0.1,
+        food_reward=10.0,
+        poison_reward=-1.0,
+        encounter_reward=0.01,
+        control_penalty=-0.5,
+        action_scale=0.5,
+        evader_speed=0.1,
+        poison_speed=0.1,
+        random_obstacle=False,
+        include_id=False,
+        team_reward_sum=False,
+        reset_advances_one_step=False,
+        clip_actions=True,
+        dynamics="v4",
+        pursuer_speed=0.2,
+        v4_touch_separation_capture=True,
+        v4_double_last_thrust=True,
+        v4_spawn_in_obstacle=True,
+        v4_fixed_obstacle_body=True,
+    ),
+}
+
+# waterworld_v4's option names where ours differ (accepted with the v4 dynamics).
+V4_ALIASES = {
+    "n_poisons": "n_poison",
+    "pursuer_max_accel": "action_scale",
+    "thrust_penalty": "control_penalty",
+}
+REF_ONLY_FLAGS = (
+    "team_reward_sum",
+    "reset_advances_one_step",
+    "ref_corner_bounce",
+    "ref_sensor_radius",
+    "ref_obstacle_no_pushout",
+)
 
 
 def validate_config(cfg: WaterworldConfig) -> None:
@@ -163,11 +267,63 @@ def validate_config(cfg: WaterworldConfig) -> None:
         check_float(name, getattr(cfg, name), 0.0, MAX_SPEED)
     check_float("local_ratio", cfg.local_ratio, 0.0, 1.0)
     check_bools(cfg, tuple(f.name for f in dataclasses.fields(cfg) if f.type == "bool"))
+    if not isinstance(cfg.dynamics, str) or cfg.dynamics not in DYNAMICS:
+        raise ValueError(f"dynamics must be one of {sorted(DYNAMICS)}, got {cfg.dynamics!r}")
+    check_float("pursuer_speed", cfg.pursuer_speed, 0.0, V4_MAX_SPEED)
+    if cfg.pursuer_speed == 0:
+        raise ValueError("pursuer_speed must be > 0")
+    if cfg.dynamics == "v4":
+        for name in ("evader_speed", "poison_speed"):
+            check_float(name, getattr(cfg, name), 0.0, V4_MAX_SPEED)
+        for name in REF_ONLY_FLAGS:
+            if getattr(cfg, name):
+                raise ValueError(f"{name} is a REF option: it must be False with dynamics='v4'")
+
+
+def _v4_options(options: dict[str, Any]) -> dict[str, Any]:
+    """waterworld_v4's option names turned into ours (both names of one option: refused)."""
+    options = dict(options)
+    for alias, name in V4_ALIASES.items():
+        if alias in options:
+            if name in options:
+                raise ValueError(f"give either {alias} or {name}, not both")
+            options[name] = options.pop(alias)
+    if "n_obstacles" in options:
+        n = options.pop("n_obstacles")
+        check_int("n_obstacles", n, 1, 1)  # one obstacle, as waterworld_v4's default
+    if "obstacle_coord" in options:
+        coord = options.pop("obstacle_coord")
+        if any(k in options for k in ("obstacle_x", "obstacle_y", "random_obstacle")):
+            raise ValueError(
+                "give either obstacle_coord or obstacle_x / obstacle_y / random_obstacle"
+            )
+        if coord is None:
+            options["random_obstacle"] = True
+        else:
+            if (
+                isinstance(coord, (str, bytes))
+                or not isinstance(coord, Sequence | np.ndarray)
+                or len(coord) != 1
+                or isinstance(coord[0], (str, bytes))
+                or len(coord[0]) != 2
+            ):
+                raise ValueError(
+                    f"obstacle_coord must be None or one (x, y) pair, e.g. [(0.5, 0.5)], got "
+                    f"{coord!r}"
+                )
+            x, y = coord[0]
+            options.update(random_obstacle=False, obstacle_x=x, obstacle_y=y)
+    return options
 
 
 def resolve_config(preset: str = "paper", **options: Any) -> WaterworldConfig:
+    """Preset + options -> validated config; with the v4 dynamics waterworld_v4's option names
+    (``n_poisons``, ``pursuer_max_accel``, ``thrust_penalty``, ``obstacle_coord``,
+    ``n_obstacles``) are accepted too."""
     if preset not in PRESETS:
         raise ValueError(f"preset must be one of {sorted(PRESETS)}, got {preset!r}")
+    if options.get("dynamics", PRESETS[preset].dynamics) == "v4":
+        options = _v4_options(options)
     cfg = apply_overrides(PRESETS[preset], options, "waterworld")
     validate_config(cfg)
     return cfg
@@ -180,7 +336,7 @@ def to_struct(
     return config_struct(
         "MadrlWaterworldConfig *",
         cfg,
-        {},
+        {"dynamics": DYNAMICS},
         num_envs=num_envs,
         num_threads=num_threads,
         seed=seed,
@@ -233,9 +389,12 @@ class WaterworldEnv(NativeVecEnv):
 
     def _setup(self, cfg: WaterworldConfig) -> None:
         self.obs_shape = (cfg.obs_dim,)
-        # REF declares +-10 (distances and speeds stay far inside); the id column reaches n.
-        high = float(max(10, cfg.n_pursuers))
-        self.single_observation_space = gym.spaces.Box(-10.0, high, self.obs_shape, np.float32)
+        # REF declares +-10 and v4 +-sqrt(2) (values stay inside); the id column reaches n.
+        bound = math.sqrt(2) if cfg.dynamics == "v4" else 10.0
+        high = float(max(bound, cfg.n_pursuers)) if cfg.include_id else bound
+        self.single_observation_space = gym.spaces.Box(
+            np.float32(-bound), np.float32(high), self.obs_shape, np.float32
+        )
         self.single_action_space = gym.spaces.Box(-1.0, 1.0, (ACTION_DIM,), np.float32)
         self._allocate()
 
@@ -243,8 +402,16 @@ class WaterworldEnv(NativeVecEnv):
         self._allocate_step_buffers(
             "MadrlWaterworldStepOut *",
             {"food_caught": "food_caught", "poison_caught": "poison_caught"},
-            {"episode_food": "food_caught", "episode_poison": "poison_caught"},
+            {
+                "episode_food": "food_caught",
+                "episode_poison": "poison_caught",
+                "episode_wall_bounces": "wall_bounces",
+                "episode_obstacle_bounces": "obstacle_bounces",
+            },
         )
+        if self.config.dynamics != "v4":  # REF counts no bounces (the kernel writes 0)
+            for key in ("wall_bounces", "obstacle_bounces"):
+                del self._episode[key]
         self._actions = np.zeros((self.num_envs, self.num_agents, ACTION_DIM), np.float32)
         self._actions_ptr = _native.pointer(self._actions)
 
@@ -255,6 +422,10 @@ class WaterworldEnv(NativeVecEnv):
     def _render(self, index: int) -> np.ndarray:
         s = self.get_state(index)
         cfg = self.config
+        if cfg.dynamics == "v4":
+            return render.waterworld_v4_frame(
+                s, cfg.radius, cfg.obstacle_radius, cfg.n_sensors, cfg.sensor_range
+            )
         return render.waterworld_frame(
             s, cfg.radius, cfg.obstacle_radius, cfg.n_sensors, cfg.sensor_range
         )
@@ -351,9 +522,23 @@ WATERWORLD_V4_OPTIONS = (
 
 
 def waterworld_v4_kwargs(cfg: WaterworldConfig) -> dict[str, Any]:
-    """``waterworld_v4.parallel_env`` options (pettingzoo 1.25.0) that mean what ours do: the
-    counts (v4 says ``n_poisons``), episode length, geometry and rewards.  Speeds, thrust penalty
-    and obstacle placement stay v4's own: its physics engine gives them other units."""
+    """``waterworld_v4.parallel_env`` options (pettingzoo 1.25.0) that mean what ours do.
+
+    With the v4 dynamics that is every option (the same env).  With REF's: the counts (v4 says
+    ``n_poisons``), episode length, geometry and rewards; speeds, thrust penalty and obstacle
+    placement stay v4's own, as its physics engine gives them other units."""
     kwargs = {name: getattr(cfg, name) for name in WATERWORLD_V4_OPTIONS}
     kwargs["n_poisons"] = cfg.n_poison
+    if cfg.dynamics == "v4":
+        kwargs.update(
+            n_obstacles=1,
+            obstacle_coord=None
+            if cfg.random_obstacle
+            else [(float(cfg.obstacle_x), float(cfg.obstacle_y))],
+            pursuer_max_accel=cfg.action_scale,
+            pursuer_speed=cfg.pursuer_speed,
+            evader_speed=cfg.evader_speed,
+            poison_speed=cfg.poison_speed,
+            thrust_penalty=cfg.control_penalty,
+        )
     return kwargs

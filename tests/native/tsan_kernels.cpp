@@ -32,8 +32,9 @@ static int TwoThreads(const char* name, const std::function<int32_t()>& step, in
   return (other[0] + other[1] == 0 && ok[0] == calls && ok[1] == calls) ? 0 : 1;
 }
 
-// Waterworld the same way: 2 threads, autoresets every 40 steps.
-static int RunWaterworld() {
+// Waterworld the same way: 2 threads, autoresets every 40 steps; REF's dynamics (v4 = false)
+// and waterworld_v4's.
+static int RunWaterworld(bool v4) {
   MadrlWaterworldConfig c{};
   c.num_envs = 9; c.num_threads = 2; c.seed = 2; c.n_pursuers = 6; c.n_evaders = 8;
   c.n_poison = 8; c.n_coop = 1; c.n_sensors = 16; c.max_cycles = 40; c.sensor_range = 0.2f;
@@ -42,21 +43,29 @@ static int RunWaterworld() {
   c.control_penalty = -0.5f; c.action_scale = 0.01f; c.evader_speed = 0.01f;
   c.poison_speed = 0.01f; c.local_ratio = 1; c.random_obstacle = 1; c.speed_features = 1;
   c.include_id = 1; c.team_reward_sum = 1; c.reset_advances_one_step = 1;
+  if (v4) {
+    c.dynamics = 1; c.pursuer_speed = 0.2f; c.action_scale = 0.5f; c.evader_speed = 0.1f;
+    c.poison_speed = 0.1f; c.include_id = 0; c.team_reward_sum = 0;
+    c.reset_advances_one_step = 0; c.clip_actions = 1; c.v4_touch_separation_capture = 1;
+    c.v4_double_last_thrust = 1; c.v4_spawn_in_obstacle = 1; c.v4_fixed_obstacle_body = 1;
+  }
   MadrlWaterworld* env = nullptr;
   if (madrl_waterworld_create(&c, &env)) { std::puts(madrl_last_error()); return 1; }
-  const int N = 9 * 6; const int D = 7 * 16 + 3;
+  const int N = 9 * 6; const int D = v4 ? 8 * 16 + 2 : 7 * 16 + 3;
   std::vector<float> obs(N * D), fobs(N * D), rew(N), epr(N), epl(N), epg(9), act(2 * N);
   std::vector<uint8_t> te(9), tr(9); std::vector<int32_t> food(9), poison(9), len(9), ef(9), ep(9);
+  std::vector<int32_t> walls(9), obstacle(9);
   MadrlWaterworldStepOut out{obs.data(), fobs.data(), rew.data(), te.data(), tr.data(),
                              food.data(), poison.data(), epr.data(), epl.data(), epg.data(),
-                             len.data(), ef.data(), ep.data()};
+                             len.data(), ef.data(), ep.data(), walls.data(), obstacle.data()};
   madrl_waterworld_reset(env, 1, 3, obs.data());
   for (int t = 0; t < 2000; ++t) {
     for (int r = 0; r < 2 * N; ++r) act[r] = ((r * 13 + t * 7) % 21 - 10) / 10.0f;
     if (madrl_waterworld_step(env, act.data(), &out)) { std::puts(madrl_last_error()); return 1; }
   }
   const int shared = TwoThreads(
-      "waterworld", [&] { return madrl_waterworld_step(env, act.data(), &out); }, 100);
+      v4 ? "waterworld v4" : "waterworld",
+      [&] { return madrl_waterworld_step(env, act.data(), &out); }, 100);
   madrl_waterworld_destroy(env);
   return shared;
 }
@@ -99,7 +108,7 @@ static int RunMultiwalker() {
 }
 
 int main() {
-  if (RunWaterworld() != 0) return 1;
+  if (RunWaterworld(false) != 0 || RunWaterworld(true) != 0) return 1;
   if (RunMultiwalker() != 0) return 1;
   MadrlPursuitConfig c{};
   c.num_envs = 37; c.num_threads = 2; c.seed = 1; c.x_size = 16; c.y_size = 16;
