@@ -247,7 +247,7 @@ def benchmark(options: BenchOptions) -> dict[str, Any]:
     result."""
     spec = suite.bench_spec(options.task)
     cp = registry.task(options.task).pettingzoo
-    resolved, config, n_agents = suite.resolve(options, spec.default_config)
+    resolved, config, n_agents = suite.resolve(options, suite.default_config(options))
     results: dict[str, Any] = {
         "task": options.task,
         "preset": options.preset,
@@ -256,7 +256,7 @@ def benchmark(options: BenchOptions) -> dict[str, Any]:
         "system": suite.system(),
         "config": config,
     }
-    report.show(report.header(options, n_agents, spec.default_config))
+    report.show(report.header(options, n_agents, suite.default_config(options)))
 
     # 1. Throughput sweep, and the one-thread numbers that the ratios use.
     rows = results["sweep"] = suite.sweep(options)

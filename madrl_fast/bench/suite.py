@@ -33,6 +33,12 @@ def bench_spec(env_id: str) -> registry.BenchSpec:
     return spec
 
 
+def default_config(options: Any) -> dict[str, Any]:
+    """The sweep's configuration of the options' task and preset."""
+    spec = bench_spec(options.task)
+    return (spec.preset_configs or {}).get(options.preset, spec.default_config)
+
+
 def system() -> dict[str, Any]:
     return {
         "python": platform.python_version(),
@@ -70,7 +76,7 @@ def ours(options: Any, config: dict[str, Any], num_envs: int, num_threads: int) 
 
 def sweep(options: Any) -> list[Run]:
     """The default config at every (num_threads, num_envs) of the options."""
-    config = bench_spec(options.task).default_config
+    config = default_config(options)
     return [
         ours(options, config, n, t)
         for t, n in itertools.product(options.num_threads, options.num_envs)
@@ -81,7 +87,7 @@ def one_thread(options: Any, rows: list[Run]) -> dict[int, Run]:
     """One-thread timings by num_envs: the sweep's, plus num_envs=1 and the sizes the sweep
     ran only on more threads, measured now."""
     single = {r["num_envs"]: r for r in rows if r["num_threads"] == 1}
-    config = bench_spec(options.task).default_config
+    config = default_config(options)
     for n in sorted({1, *options.num_envs} - set(single)):
         single[n] = ours(options, config, n, 1)
     return single
@@ -99,7 +105,7 @@ def large_rounds(options: Any, default_num_envs: int) -> list[tuple[Run, Run]]:
     spec = bench_spec(options.task)
     return [
         (
-            ours(options, spec.default_config, default_num_envs, 1),
+            ours(options, default_config(options), default_num_envs, 1),
             ours(options, spec.large_config, options.large_num_envs, 1),
         )
         for _ in range(options.large_rounds)
@@ -188,7 +194,7 @@ def kernel_profile(options: Any) -> dict[str, Any]:
     return registry.load(spec.kernel_profile)(
         options.task,
         options.preset,
-        spec.default_config,
+        default_config(options),
         kernel_profile_num_envs(options),
         options.seconds,
         options.seed,
@@ -205,7 +211,7 @@ def memory(options: Any) -> dict[str, Any]:
     return measure_memory(
         options.task,
         options.preset,
-        bench_spec(options.task).default_config,
+        default_config(options),
         options.memory_num_envs,
         max(options.num_threads),
         options.memory_steps,
