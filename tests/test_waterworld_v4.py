@@ -325,3 +325,23 @@ def test_obstacle_body_radius(fixed: bool, contact: float) -> None:
         closest = min(closest, float(np.linalg.norm(env.get_state(0).food_pos[0] - 0.5)))
     env.close()
     assert contact - 0.01 < closest < contact  # one step of overlap at 0.1 / 15 per step
+
+
+def test_heuristic_reads_the_v4_layout() -> None:
+    """The spec 2.8 heuristic on v4 observations: towards food, away from poison."""
+    from madrl_fast.heuristics import make_policy
+
+    env = mf.make("waterworld", preset="pettingzoo", n_pursuers=1, n_evaders=1, n_poison=1)
+    env.reset(seed=0)
+    policy = make_policy(env)
+    state = env.get_state(0)
+    state.pursuer_pos[:], state.pursuer_vel[:] = [0.2, 0.8], 0.0
+    state.food_vel[:] = state.poison_vel[:] = 0.0
+    for food, poison, direction in (
+        ([0.3, 0.8], [0.9, 0.1], [1, 0]),
+        ([0.9, 0.1], [0.2, 0.9], [0, -1]),
+    ):
+        state.food_pos[:], state.poison_pos[:] = food, poison
+        obs = env.set_state(0, state)
+        np.testing.assert_allclose(policy(obs[None])[0, 0], direction, atol=1e-6)
+    env.close()
