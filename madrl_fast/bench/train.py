@@ -356,15 +356,15 @@ def _strip(argv: list[str]) -> list[str]:
     """``argv`` without the flags only the driver reads (``--workers`` and ``--num-envs`` are
     passed per measurement)."""
     out: list[str] = []
-    words = iter(argv)
-    for word in words:
+    i = 0
+    while i < len(argv):
+        word = argv[i]
+        i += 1
         if word in ("--baseline-rev", "--rounds", "--json", "--blas-threads"):
-            next(words, None)
+            i += 1  # and its value
         elif word in ("--workers", "--num-envs"):
-            rest = list(words)
-            while rest and not rest[0].startswith("--"):
-                rest.pop(0)
-            words = iter(rest)
+            while i < len(argv) and not argv[i].startswith("--"):
+                i += 1  # and all its values
         else:
             out.append(word)
     return out
