@@ -22,8 +22,9 @@ loaded knee never has to come out of a deep bend), a shorter swing (hip 0.7) tha
 0.2 before the leg is put down, a slower target speed, stiffer hips and hull posture, and a hull
 pitch target ``lean_per_speed · (v_x - lean_speed)`` that keeps the pace from running away.
 The constants came from a random and then a local search on the ``paper`` preset's return
-(seed 0's episodes), checked on other seeds' episodes; the module's tests hold both presets'
-results against random play.
+(seed 0's episodes), rounded; ``python -m madrl_fast.demo multiwalker --preset paper`` gives
+11.3 +- 4.3 against random play's -49.2 +- 2.6 (classic constants -68.2 +- 2.4), and the
+``pettingzoo`` preset -84.4 +- 1.0 (classic -90.3 +- 2.8, random -100.3 +- 2.7).
 """
 
 from __future__ import annotations
