@@ -216,8 +216,10 @@ def test_files_follow_the_umask(killed_chain) -> None:
     # Every file there was written by a child running under UMASK (learning_curve.png only
     # as the temp file its kill left).
     snapshot = killed_chain["base"] / "after" / str(len(CHAIN) - 1)
-    names = sorted(p.name for p in snapshot.iterdir() if p.is_file())
-    names.remove("curve_check.png")  # drawn by the check above, in this process
+    # (curve_check.png, when there, was drawn by the test above, in this process.)
+    names = sorted(
+        p.name for p in snapshot.iterdir() if p.is_file() and p.name != "curve_check.png"
+    )
     assert {"checkpoint.pt", "config.json", "metrics.csv", "eval.json"} <= set(names)
     assert any(name.startswith(".learning_curve.png.") for name in names)
     for name in names:
