@@ -515,8 +515,8 @@ def test_native_kernel_and_config_struct(task: str) -> None:
     # The Python config mirrors the C struct field for field, after the runtime fields.
     struct = f"Madrl{spec.native_kernel.capitalize()}Config"
     c_fields = [name for name, _ in ffi.typeof(struct).fields]
-    assert c_fields[:3] == ["num_envs", "num_threads", "seed"]
-    assert c_fields[3:] == [f.name for f in dataclasses.fields(registry.load(spec.config))]
+    assert c_fields[:4] == ["num_envs", "num_threads", "seed", "first_env"]  # runtime fields
+    assert c_fields[4:] == [f.name for f in dataclasses.fields(registry.load(spec.config))]
 
 
 @pytest.mark.parametrize("task, config", CASES)

@@ -24,7 +24,7 @@ namespace {
 
 struct FakeConfig {
   int32_t num_envs, num_threads;
-  uint64_t seed;
+  uint64_t seed, first_env;  // the runtime fields every kernel config starts with
   float local_ratio;
 };
 struct FakeStepOut {
@@ -156,7 +156,7 @@ struct Buffers {
 
 FakeHandle* NewHandle(int envs, int threads) {
   FakeHandle* h = nullptr;
-  const FakeConfig c{envs, threads, 0, 1.0f};
+  const FakeConfig c{envs, threads, 0, 0, 1.0f};
   Expect(madrl::CreateBatch("fake_create", &c, &h) == MADRL_OK && h != nullptr, "create");
   return h;
 }
