@@ -94,6 +94,37 @@ def test_ray_run_is_the_local_run_bit_for_bit_through_a_resume(tmp_path, capsys)
     assert all(r["worker_restarts"] == 0 and r["ray_bytes_in"] > 0 for r in metrics)
 
 
+@pytest.mark.parametrize(
+    "algo, env, options, settings",
+    [
+        ("dqn", "pursuit", TINY_ENV, dict(hidden=(16,))),
+        ("ddpg", "waterworld", TINY_WATERWORLD, dict(hidden=(16,), noise="ou")),
+    ],
+)
+def test_off_policy_learners_on_ray_are_their_local_runs(
+    algo, env, options, settings, tmp_path, capsys
+):
+    # Replay stays in the learner; the OU noise (DDPG's actor carry) travels with the workers.
+    config = learner_class(algo).config_class(
+        collect_steps=6, learning_starts=10, batch_size=8, **settings
+    )
+    common = dict(
+        algo=algo, env=env, env_options=dict(options), num_envs=4, iterations=4, seed=2,
+        eval_episodes=2, progress="off",
+    )  # fmt: skip
+    for backend in ("local", "ray"):
+        run = RunConfig(run_dir=str(tmp_path / backend), backend=backend, num_workers=2, **common)
+        _quiet((run, config), capsys)
+    off = {"env_steps_per_s", "gradient_steps_per_s"}
+    strip = [
+        [{k: v for k, v in r.items() if k not in off} for r in _rows(tmp_path / b)]
+        for b in ("local", "ray")
+    ]
+    assert strip[0] == strip[1] and any(r["gradient_steps"] for r in strip[0])
+    local, remote = train.load_run(tmp_path / "local"), train.load_run(tmp_path / "ray")
+    assert torch.equal(flat_params(local["policy"]), flat_params(remote["policy"]))
+
+
 def _trpo(run: RunConfig, env: Any, **config: Any) -> Any:
     torch.manual_seed(run.seed)
     return learner_class("trpo")(TRPOConfig(**config), EnvSpec.of(env), run.seed)

@@ -50,6 +50,8 @@ PARSERS = {
     "madrl_fast.bench": "madrl_fast.bench.cli:parse_args",
     "madrl_fast.bench.clients": "madrl_fast.bench.clients:build_parser",
     "madrl_fast.bench.a3c_workers": "madrl_fast.bench.a3c_workers:build_parser",
+    "madrl_fast.bench.curriculum": "madrl_fast.bench.curriculum:build_parser",
+    "madrl_fast.bench.ray_workers": "madrl_fast.bench.ray_workers:build_parser",
     "madrl_fast.experiments": "madrl_fast.experiments.cli:build_parser",
     "madrl_fast.experiments.readme": "madrl_fast.experiments.readme:build_parser",
     "madrl_fast.planning": "madrl_fast.planning.table3:build_parser",
