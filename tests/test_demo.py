@@ -19,5 +19,5 @@ def test_demo_prints_both_policies_with_standard_errors(capsys):
 
 def test_demo_refuses_a_preset_the_task_lacks(capsys):
     with pytest.raises(SystemExit):
-        demo.main(["waterworld", "--preset", "pettingzoo"])
-    assert "waterworld has presets ['paper']" in capsys.readouterr().err
+        demo.main(["multiant", "--preset", "pettingzoo"])
+    assert "multiant has presets ['paper']" in capsys.readouterr().err
