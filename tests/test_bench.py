@@ -427,7 +427,7 @@ def test_waterworld_vs_pettingzoo_subprocess_reports_ratios(
     assert pz["agent_steps_per_s"] > 0
     assert pz["ratio"]["best"] > 0 and pz["ratio"]["num_envs_1"] > 0
     assert pz["ours_num_envs_1"]["num_envs"] == 1 and pz["ours_best"]["num_envs"] in (1, 2)
-    assert "equal counts" in pz["note"] and "physics-engine rewrite" in pz["note"]
+    assert "shares its counts" in pz["note"] and "physics-engine rewrite" in pz["note"]
     large = r["large"]
     assert large["pettingzoo"]["kwargs"]["n_pursuers"] == 100
     assert large["pettingzoo"]["steps"] == 1 and large["pettingzoo"]["agent_steps"] == 100
