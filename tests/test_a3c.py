@@ -476,7 +476,9 @@ def test_a_short_pursuit_run_improves_the_return(tmp_path, capsys):
     )
     result = quiet((run, config), capsys)
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    first = np.mean([r["global_return"] for r in rows[:3]])
+    # Against the first iteration's return (the untrained policy): the workers are
+    # asynchronous, and the return often rises within the second and third iterations already.
+    first = rows[0]["global_return"]
     last = np.mean([r["global_return"] for r in rows[-3:]])
     assert last > first + 1.0, [round(r["global_return"], 2) for r in rows]
     assert result["eval"]["mean_return"] > result["eval"]["random"]["mean_return"] + 1.0
