@@ -232,3 +232,45 @@ def test_fig6_points_for_fixed_counts_and_the_curriculum(tmp_path, monkeypatch, 
     assert os.path.exists(os.path.join(run_dir, "eval_n_walkers3.json"))
     assert (out / "fig6.png").read_bytes()[:4] == b"\x89PNG"
     assert "| curriculum | 3 |" in (out / "fig6.md").read_text()
+
+
+def test_refresh_baselines_replays_the_heuristic_and_random_on_the_same_episodes(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setitem(definitions.EXPERIMENTS, "table2", pursuit_only(definitions.table2))
+    out = tmp_path / "results"
+    argv = ["table2", "--out", str(out), *TINY]
+    cli.main(argv)
+    cell = definitions.EXPERIMENTS["table2"](1, None).cells[0]
+    path = grid.run_dir(out, cell) / "eval.json"
+    original = json.loads(path.read_text())
+    # A stale column: what a cell finished under an older heuristic would hold.
+    stale = {**original, "heuristic": {**original["heuristic"], "mean_return": 999.0}}
+    stale["random"] = {**original["random"], "mean_return": -999.0, "returns": [-999.0] * 2}
+    path.write_text(json.dumps(stale))
+    capsys.readouterr()
+    data = cli.main([*argv, "--refresh-baselines"])
+    printed = capsys.readouterr().out
+    assert "start " not in printed and f"refreshed {cell.key}: heuristic 999.0 ->" in printed
+    new = json.loads(path.read_text())
+    for name in ("heuristic", "random"):  # the same seeded episodes give the same returns
+        assert new[name]["returns"] == pytest.approx(original[name]["returns"])
+    assert new["returns"] == original["returns"]  # the trained policy is not replayed
+    assert new["normalised_return"] == pytest.approx(original["normalised_return"])
+    assert new["baselines_refreshed"]["previous_random_mean"] == -999.0
+    mine = str(path.parent)
+    (group,) = [g for g in data["groups"] if g["seeds"] and g["seeds"][0]["run_dir"] == mine]
+    assert group["random"]["mean"] == pytest.approx(original["random"]["mean_return"])
+
+    # Hand-written notes on the results are appended to the generated Markdown.
+    (out / "table2.notes.md").write_text("#### Why\n\nmeasured: 1 < 2\n")
+    cli.main([*argv, "--report-only"])
+    md = (out / "table2.md").read_text()
+    assert md.endswith("#### Why\n\nmeasured: 1 < 2\n") and "| Pursuit | global |" in md
+
+
+def test_refresh_baselines_needs_a_finished_run(tmp_path):
+    from madrl_fast.experiments import baselines
+
+    with pytest.raises(FileNotFoundError, match="no eval.json"):
+        baselines.refresh(tmp_path)

@@ -3,7 +3,9 @@
 Every call first reports the cells that are finished, then runs the rest ``--jobs`` at a time
 (each a ``madrl_fast.train`` process with one thread), then writes ``OUT/NAME.json``,
 ``OUT/NAME.md`` and, for a figure, ``OUT/NAME.png``.  Killed, it resumes where it was on the
-next call with the same arguments.  ``--report-only`` writes the files from what has finished.
+next call with the same arguments.  ``--report-only`` writes the files from what has finished;
+``--refresh-baselines`` replays the heuristic and random columns of finished cells
+(:mod:`madrl_fast.experiments.baselines`) and reports, training nothing.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from madrl_fast.experiments import grid, report
+from madrl_fast.experiments import baselines, grid, report
 from madrl_fast.experiments.definitions import EXPERIMENTS, Experiment
 from madrl_fast.runner.cli import parse_args as parse_train_args
 
@@ -87,6 +89,12 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--report-only", action="store_true", help="write the report from finished cells only"
     )
+    parser.add_argument(
+        "--refresh-baselines",
+        action="store_true",
+        help="replay the current heuristic and random policy on every finished cell's "
+        "evaluation episodes (after a heuristic changed), then report; trains nothing",
+    )
     return parser
 
 
@@ -134,7 +142,14 @@ def main(argv: list[str] | None = None) -> dict | None:
     if args.dry_run:
         print("\n".join(grid.dry_run_lines(statuses, args.jobs)))
         return None
-    if not args.report_only:
+    if args.refresh_baselines:
+        for s in statuses:
+            if s.state == "done":
+                new = baselines.refresh(s.run_dir)
+                was = new["baselines_refreshed"]["previous_heuristic_mean"]
+                now = new["heuristic"]["mean_return"] if new["heuristic"] else None
+                print(f"refreshed {s.cell.key}: heuristic {was} -> {now}")
+    elif not args.report_only:
         outcome = grid.run(statuses, args.out, args.jobs, extra)
         for key, code, log in outcome["failed"]:
             print(f"failed: {key} (exit {code}), log {log}", file=sys.stderr)

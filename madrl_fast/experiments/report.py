@@ -247,11 +247,14 @@ def markdown(data: dict[str, Any]) -> str:
 
 def write(out: Path, exp: Experiment) -> dict[str, Any]:
     """Writes ``OUT/NAME.json`` and ``OUT/NAME.md`` (and the figure, for a figure); returns the
-    JSON's content."""
+    JSON's content.  A hand-written ``OUT/NAME.notes.md`` (what limits the cells that fall short,
+    with the measurements behind it) is appended to the Markdown as it is."""
     data = collect(out, exp)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / f"{exp.name}.json", data)
-    text = markdown(data).encode()
+    notes = out / f"{exp.name}.notes.md"
+    extra = "\n" + notes.read_text().strip("\n") + "\n" if notes.exists() else ""
+    text = (markdown(data) + extra).encode()
     atomic_write_bytes(out / f"{exp.name}.md", lambda f: f.write(text))
     if exp.figure is not None:
         from madrl_fast.experiments.plots import FIGURES
