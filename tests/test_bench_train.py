@@ -137,6 +137,34 @@ def test_arguments_are_checked_and_the_bench_entry_dispatches():
     ]
 
 
+def test_a_variant_is_its_own_flags_and_leaves_the_others():
+    args = bench_train.parse_args(
+        ["--variant", "fvp=gauss_newton", "--variant", "fvp=gauss_newton", "torch_threads=2"]
+    )
+    assert args.variants == [
+        [("fvp", "gauss_newton")],
+        [("fvp", "gauss_newton"), ("torch_threads", 2)],
+    ]
+    label, flags = bench_train.variant_flags(args.variants[1])
+    assert label == "fvp=gauss_newton torch_threads=2"
+    assert flags == ["--set", "fvp='gauss_newton'", "--torch-threads", "2"]
+    inner = bench_train.parse_args(flags)  # what the variant's subprocess parses
+    assert inner.learner_options == [("fvp", "gauss_newton")] and inner.torch_threads == 2
+    assert bench_train.variant_flags([("hidden", (8,))])[1] == ["--set", "hidden=(8,)"]
+    argv = ["--variant", "fvp=gauss_newton", "torch_threads=2", "--iterations", "2"]
+    assert bench_train._strip(argv) == ["--iterations", "2"]
+
+
+def test_a_variant_is_measured_beside_the_current_code(capsys):
+    argv = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
+    results = bench_train.main([*argv, "--variant", "fvp=gauss_newton"])
+    best = results["best"]
+    assert best["current fvp=gauss_newton"]["learner"]["fvp"] == "gauss_newton"
+    assert best["current"]["learner"]["fvp"] == "autograd"
+    assert best["ratio current fvp=gauss_newton / current"]["agent_steps_per_s"] > 0
+    assert "current fvp=gauss_newton / current" in capsys.readouterr().out
+
+
 def test_a_measurement_runs_in_a_subprocess_from_a_package_root():
     inner = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
     result = bench_train._subprocess_measure(inner, bench_train._repo_root(), None)

@@ -31,7 +31,12 @@ from torch.distributions import Independent
 from madrl_fast import timing
 from madrl_fast.actors import TorchActor
 from madrl_fast.algos.base import EnvSpec, LearnerConfig, is_int
-from madrl_fast.algos.trpo_step import TRPOStepConfig, grouped_trpo_step, trpo_step
+from madrl_fast.algos.trpo_step import (
+    FVP_METHODS,
+    TRPOStepConfig,
+    grouped_trpo_step,
+    trpo_step,
+)
 from madrl_fast.baselines import LinearFeatureBaseline, MLPValueBaseline, PerAgentBaselines
 from madrl_fast.rollout import (
     RolloutBuffer,
@@ -80,8 +85,11 @@ class TRPOConfig(LearnerConfig):
     """Conjugate-gradient iterations."""
     cg_damping: float = 1e-5
     """Damping of the Fisher-vector product."""
-    fvp: Literal["autograd", "finite_difference"] = "autograd"
-    """Fisher-vector products by double backprop, or by finite differences (REF's GRU path)."""
+    fvp: Literal["autograd", "gauss_newton", "finite_difference"] = "autograd"
+    """Fisher-vector products: double backprop of the KL (default), Gauss-Newton J^T M J v
+    (the same matrix at the old policy in fewer passes, about 1.4x faster; opt-in, as its other
+    round-off, amplified by conjugate gradient, changes the learning results), or finite
+    differences (REF's GRU path)."""
     cg_subsample: float = 1.0
     """Fraction of the batch the Fisher-vector products (conjugate gradient) use, as rllab's
     subsample_factor; 1 = all (default). Rows (feed-forward) or envs (recurrent) are drawn
@@ -103,7 +111,7 @@ class TRPOConfig(LearnerConfig):
             "baseline": self.baseline in ("linear", "mlp"),
             "policy": self.policy in ("mlp", "cnn", "gru"),
             "scheme": self.scheme in SCHEMES,
-            "fvp": self.fvp in ("autograd", "finite_difference"),
+            "fvp": self.fvp in FVP_METHODS,
             "cg_subsample": 0.0 < self.cg_subsample <= 1.0,
             "sampler": self.sampler in ("multinomial", "inverse_cdf"),
             "hidden": all(is_int(h) and h >= 1 for h in self.hidden),

@@ -10,7 +10,8 @@ subject to the trust region  mean_i KL(π_old(·|o_i) ‖ π_θ(·|o_i)) ≤ Δ:
 
 1. g = ∇L(θ_old), the policy gradient;
 2. s ≈ F⁻¹ g by conjugate gradient, where F (the Fisher information, i.e. the Hessian of the mean
-   KL at θ_old) is only touched through Fisher-vector products F·v;
+   KL at θ_old) is only touched through Fisher-vector products F·v (``fvp``: the Gauss–Newton
+   form Jᵀ M J v, double backprop of the KL, or finite differences of its gradient);
 3. the full step β·s with β = sqrt(2Δ / sᵀFs) puts the quadratic model of the KL on the boundary;
 4. a backtracking line search shrinks the step by ``backtrack_ratio`` until the surrogate improves
    and the mean KL is within Δ; if no point passes, the old parameters are restored.
@@ -36,9 +37,11 @@ from torch import Tensor, nn
 from torch.distributions import Distribution, kl_divergence
 
 from madrl_fast import timing
+from madrl_fast.algos.gauss_newton import GaussNewtonProduct, group_mean_weights, mean_weights
 from madrl_fast.nets import flat_grad, flat_params, set_flat_params
 
 DistFn = Callable[[nn.Module, Any], Distribution]
+FVP_METHODS = ("autograd", "gauss_newton", "finite_difference")
 SubsampleFn = Callable[[Any, float], Any]
 
 
@@ -58,8 +61,10 @@ class TRPOStepConfig:
     """Most shrinks of the step: the full step and up to this many shorter ones are tried."""
     fvp_subsample: float = 1.0
     """Fraction of the batch used for Fisher-vector products (needs a ``subsample_fn``)."""
-    fvp: Literal["autograd", "finite_difference"] = "autograd"
-    """Fisher-vector product by double backprop, or by finite differences of the KL gradient."""
+    fvp: Literal["autograd", "gauss_newton", "finite_difference"] = "autograd"
+    """Fisher-vector product: double backprop of the KL, Gauss–Newton Jᵀ M J v (the same
+    matrix at θ_old in fewer passes, other round-off), or finite differences of the KL
+    gradient."""
     fd_epsilon: float = 1e-5
     """Base epsilon of the finite-difference product (spec: 1e-5 on the recurrent path)."""
 
@@ -71,7 +76,7 @@ class TRPOStepConfig:
             "backtrack_ratio": 0 < self.backtrack_ratio < 1,
             "max_backtracks": self.max_backtracks >= 0,
             "fvp_subsample": 0 < self.fvp_subsample <= 1,
-            "fvp": self.fvp in ("autograd", "finite_difference"),
+            "fvp": self.fvp in FVP_METHODS,
             "fd_epsilon": self.fd_epsilon > 0,
         }
         for name, ok in checks.items():
@@ -168,6 +173,11 @@ def make_fisher_vector_product(
     F is the Hessian of the mean KL(π_old ‖ π_θ) at θ = θ_old, π_old being the policy's
     distribution on ``batch`` when this is called (it is the Fisher information there).
 
+    ``config.fvp == "gauss_newton"``: F v = Jᵀ M J v (``algos.gauss_newton``), J the Jacobian
+    of the distribution's tensors and M their Fisher information; the forward graph (``dist``,
+    or one pass here) and the graph of u ↦ Jᵀ u are built once, and each call backpropagates
+    twice through them.  The same matrix as double backprop at θ_old, in fewer passes.
+
     ``config.fvp == "autograd"``: double backprop, F v = ∇(∇KL · v).  The graph of ∇KL is built
     once and reused by every call; it stays valid only while the parameters are unchanged
     (autograd refuses a graph whose saved tensors were modified in place).
@@ -183,6 +193,18 @@ def make_fisher_vector_product(
     """
     params = [p for p in policy.parameters() if p.requires_grad]
     damping = config.cg_damping
+    if config.fvp == "gauss_newton":
+        current = dist_fn(policy, batch) if dist is None else dist
+        weights = mean_weights(current.batch_shape, mask, params[0].dtype)
+        product = GaussNewtonProduct(current, params, weights)
+        del current, dist
+
+        def gauss_newton_fvp(v: Tensor) -> Tensor:
+            Fv = torch.cat([t.reshape(-1) for t in product(_split(v, params))])
+            return Fv + damping * v
+
+        return gauss_newton_fvp
+
     if old_dist is None:
         with torch.no_grad():
             old_dist = dist_fn(policy, batch)
@@ -219,6 +241,15 @@ def make_fisher_vector_product(
         return (grad_kl_probe - grad_kl_old) / eps + damping * v
 
     return finite_difference_fvp
+
+
+def _split(v: Tensor, params: Sequence[Tensor]) -> list[Tensor]:
+    """A flat (P,) vector as views shaped like ``params``."""
+    out, offset = [], 0
+    for p in params:
+        out.append(v[offset : offset + p.numel()].view_as(p))
+        offset += p.numel()
+    return out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -296,7 +327,8 @@ def trpo_step(
             (it is computed here otherwise).
 
     One forward pass with grad serves both the policy gradient and, on the whole batch, the
-    KL whose Hessian the Fisher-vector products differentiate.  The stages are timed into
+    Fisher-vector products (their Gauss–Newton Jacobian, or the KL double backprop
+    differentiates).  The stages are timed into
     ``madrl_fast.timing`` as ``update/policy_step/`` ``gradient``, ``fvp_cg`` and ``line_search``.
 
     Returns:
@@ -323,10 +355,10 @@ def trpo_step(
             old_dist = dist_fn(policy, batch)
     _check_shapes(old_dist, actions, advantages=advantages, old_log_probs=old_log_probs, mask=mask)
 
-    # 1. Policy gradient g = ∇L(θ_old).  The forward pass's graph is kept for the KL below
-    # (when the products use the whole batch by double backprop).
+    # 1. Policy gradient g = ∇L(θ_old).  The forward pass's graph is kept for the products
+    # below (when they use the whole batch, by Gauss–Newton or double backprop).
     subsampled = subsample_fn is not None and config.fvp_subsample < 1.0
-    share = config.fvp == "autograd" and not subsampled
+    share = config.fvp in ("gauss_newton", "autograd") and not subsampled
     dist = dist_fn(policy, batch)
     surrogate = _surrogate(dist, actions, advantages, old_log_probs, mask)
     g = flat_grad(surrogate, params, retain_graph=share)  # (P,)
@@ -369,7 +401,7 @@ def trpo_step(
 
     # 3. Full step on the boundary of the quadratic trust region: ½ (βs)ᵀ F (βs) = Δ.
     sFs = torch.dot(s, fvp(s)).item()
-    del fvp  # frees the double-backprop graph before the line search
+    del fvp  # frees the products' graphs before the line search
     cg.__exit__(None, None, None)
     if not (math.isfinite(sFs) and sFs > 0.0):
         return {**info, "status": "non_finite_step"}
@@ -470,10 +502,19 @@ def _group_means(x: Tensor, mask: Tensor | None) -> Tensor:
     return (x * m).sum(dim=0) / m.sum(dim=0).clamp_min(torch.finfo(x.dtype).tiny)
 
 
-def _group_grad(output: Tensor, params: Sequence[Tensor], create_graph: bool = False) -> Tensor:
+def _group_grad(
+    output: Tensor,
+    params: Sequence[Tensor],
+    create_graph: bool = False,
+    retain_graph: bool = False,
+) -> Tensor:
     """∇ output as (G, P_g); ``output`` is a sum of per-group terms, so row j is group j's."""
     grads = torch.autograd.grad(
-        output, params, create_graph=create_graph, retain_graph=create_graph, allow_unused=True
+        output,
+        params,
+        create_graph=create_graph,
+        retain_graph=retain_graph or create_graph,
+        allow_unused=True,
     )
     groups = params[0].shape[0]
     return _group_flat(
@@ -535,6 +576,20 @@ def _grouped_fvp(
     return fvp
 
 
+def _grouped_gauss_newton_fvp(
+    product: GaussNewtonProduct, params: Sequence[Tensor], damping: float
+) -> Callable[[Tensor], Tensor]:
+    """v (G, P_g) -> F_j v_j + damping v_j per row by Gauss–Newton: with weights that make the
+    KL the sum of the per-group means, Jᵀ M J is block-diagonal over the groups (no group's
+    output depends on another's weights), so one product serves every group."""
+    groups = params[0].shape[0]
+
+    def fvp(v: Tensor) -> Tensor:
+        return _group_flat(product(_group_unflat(v, params)), groups) + damping * v
+
+    return fvp
+
+
 def grouped_conjugate_gradient(
     Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
 ) -> Tensor:
@@ -579,8 +634,9 @@ def grouped_trpo_step(
     Every trainable parameter of ``policy`` has a leading group axis G (policy j's weights are
     ``p[j]``), and ``dist_fn(policy, batch)`` returns a distribution whose batch shape ends with
     G, group j's entries depending on ``p[j]`` only.  Because the groups share no parameters the
-    Fisher matrix is block-diagonal, so one autograd pass of the summed KL yields every block's
-    Fisher-vector product; conjugate gradient, the KL-boundary scaling and the backtracking line
+    Fisher matrix is block-diagonal, so one product of the summed KL's Hessian (Gauss–Newton,
+    on the gradient's forward pass, or double backprop) yields every block's Fisher-vector
+    product; conjugate gradient, the KL-boundary scaling and the backtracking line
     search then run per group (each group accepts the first of its points that improves its own
     surrogate within its own KL bound).  The result equals G separate ``trpo_step`` calls.
 
@@ -621,8 +677,11 @@ def grouped_trpo_step(
     def kls(dist: Distribution) -> Tensor:  # (G,)
         return _group_means(kl_divergence(old_dist, dist), mask)
 
-    surrogate = surrogates(dist_fn(policy, batch))
-    g = _group_grad(surrogate.sum(), params)  # (G, P_g)
+    # One forward pass with grad serves the gradient and the Gauss–Newton products.
+    gauss_newton = config.fvp == "gauss_newton"
+    dist = dist_fn(policy, batch)
+    surrogate = surrogates(dist)
+    g = _group_grad(surrogate.sum(), params, retain_graph=gauss_newton)  # (G, P_g)
     before = surrogate.detach()
     before_list = before.tolist()
     grad_norm = g.norm(dim=1)  # (G,)
@@ -637,14 +696,20 @@ def grouped_trpo_step(
     live = torch.tensor([s == "pending" for s in status])
     g = torch.where(live[:, None], g, 0.0)
 
-    if config.fvp == "autograd":
+    if gauss_newton:
+        weights = group_mean_weights(dist.batch_shape, mask, theta_old.dtype)
+        product = GaussNewtonProduct(dist, params, weights)
+        fvp = _grouped_gauss_newton_fvp(product, params, config.cg_damping)
+        del product
+    elif config.fvp == "autograd":
         fvp = _grouped_fvp(kls(dist_fn(policy, batch)).sum(), params, config.cg_damping)
     else:
         fvp = _grouped_fd_fvp(lambda: kls(dist_fn(policy, batch)).sum(), params, config)
+    del dist
     unit = g / torch.where(live, grad_norm, 1.0)[:, None]
     s = grouped_conjugate_gradient(fvp, unit, config.cg_iters)  # (G, P_g)
     sFs = (s * fvp(s)).sum(dim=1)
-    del fvp  # frees the double-backprop graph before the line search
+    del fvp  # frees the products' graphs before the line search
     for j in range(groups):
         if status[j] == "pending" and not (math.isfinite(sFs[j].item()) and sFs[j].item() > 0):
             status[j] = "non_finite_step"

@@ -26,6 +26,13 @@ subprocess), then prints both and their ratio (the best round of each).  A revis
 
     python -m madrl_fast.bench train --algo trpo --env pursuit --baseline-rev ce7f0ae --rounds 3
 
+``--variant KEY=VALUE ...`` (repeatable) also measures the current code with those learner
+fields, or ``torch_threads=N``, in the same rounds, each in a fresh subprocess, and prints its
+ratio to the current code and to ``--baseline-rev``'s::
+
+    python -m madrl_fast.bench train --algo trpo --env pursuit --baseline-rev ce7f0ae \
+        --rounds 2 --variant fvp=gauss_newton --variant fvp=gauss_newton torch_threads=2
+
 ``--blas-threads N`` runs every measurement in a fresh subprocess with numpy's BLAS limited to
 N threads (the linear baseline's fit is BLAS work).
 
@@ -138,6 +145,18 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--rounds", type=_positive(int), default=1, help="alternating rounds (default 1)"
+    )
+    parser.add_argument(
+        "--variant",
+        dest="variants",
+        type=_key_value,
+        nargs="+",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="also measure the current code with these learner fields (or torch_threads=N) on "
+        "top of --set, in the same rounds (repeatable: one variant each), e.g. --variant "
+        "fvp=gauss_newton --variant fvp=gauss_newton torch_threads=2",
     )
     parser.add_argument("--json", default=None, metavar="PATH", help="write the results here")
     parser.add_argument(
@@ -322,10 +341,12 @@ def _subprocess_measure(
     workers: int | None,
     num_envs: int | None = None,
     blas_threads: int | None = None,
+    flags: list[str] | None = None,
 ) -> dict[str, Any] | str:
-    """This file run as a script with ``package_root``'s ``madrl_fast``; its result, or the
-    error text."""
-    extra = [] if workers is None else ["--workers", str(workers)]
+    """This file run as a script with ``package_root``'s ``madrl_fast`` (and ``flags`` after
+    ``argv``: a variant's); its result, or the error text."""
+    extra = list(flags or [])
+    extra += [] if workers is None else ["--workers", str(workers)]
     extra += [] if num_envs is None else ["--num-envs", str(num_envs)]
     # runpy, not "python FILE": the file's directory must not shadow top-level module names.
     code = (
@@ -352,9 +373,20 @@ def _subprocess_measure(
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
+def variant_flags(variant: list[tuple[str, Any]]) -> tuple[str, list[str]]:
+    """A ``--variant``'s label and the flags that make a measurement's argv measure it."""
+    flags: list[str] = []
+    for key, value in variant:
+        if key == "torch_threads":
+            flags += ["--torch-threads", str(value)]
+        else:
+            flags += ["--set", f"{key}={value!r}" if isinstance(value, str) else f"{key}={value}"]
+    return " ".join(f"{k}={v}" for k, v in variant), flags
+
+
 def _strip(argv: list[str]) -> list[str]:
     """``argv`` without the flags only the driver reads (``--workers`` and ``--num-envs`` are
-    passed per measurement)."""
+    passed per measurement, a ``--variant``'s flags to its own measurements)."""
     out: list[str] = []
     i = 0
     while i < len(argv):
@@ -362,7 +394,7 @@ def _strip(argv: list[str]) -> list[str]:
         i += 1
         if word in ("--baseline-rev", "--rounds", "--json", "--blas-threads"):
             i += 1  # and its value
-        elif word in ("--workers", "--num-envs"):
+        elif word in ("--workers", "--num-envs", "--variant"):
             while i < len(argv) and not argv[i].startswith("--"):
                 i += 1  # and all its values
         else:
@@ -449,21 +481,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     runs: dict[str, dict[str, list[Any]]] = {}
     worktree = None
     tmp = Path(tempfile.mkdtemp(prefix="bench-train-rev-"))
-    fresh = args.baseline_rev is not None or args.blas_threads is not None
+    fresh = args.baseline_rev is not None or args.blas_threads is not None or args.variants
+    codes = ["current"]  # the current code, its variants, the revision
     try:
         if args.baseline_rev is not None:
             worktree = prepare_worktree(args.baseline_rev, tmp)
         inner = _strip(argv)
-        roots = {"current": _repo_root()}
+        roots: dict[str, tuple[Path, list[str]]] = {"current": (_repo_root(), [])}
+        for variant in args.variants:
+            label, flags = variant_flags(variant)
+            roots[f"current {label}"] = (_repo_root(), flags)
+            codes.append(f"current {label}")
         if worktree is not None:
-            roots[args.baseline_rev] = worktree
+            roots[args.baseline_rev] = (worktree, [])
         for round_number in range(args.rounds):
             for workers, num_envs in variants:
-                for name, root in roots.items():
+                for name, (root, flags) in roots.items():
                     key = name + _label(workers, num_envs)
                     if fresh:
                         result = _subprocess_measure(
-                            inner, root, workers, num_envs, args.blas_threads
+                            inner, root, workers, num_envs, args.blas_threads, flags
                         )
                     else:
                         result = measure(args, workers, num_envs)
@@ -480,15 +517,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if record["results"]:
             summary[key] = _best(record["results"])
             print("\n".join(format_result(key, summary[key])))
-    if worktree is not None:
-        for workers, num_envs in variants:
-            label = _label(workers, num_envs)
-            now, then = summary.get(f"current{label}"), summary.get(f"{args.baseline_rev}{label}")
+    pairs = [(code, args.baseline_rev) for code in codes] if worktree is not None else []
+    pairs += [(code, "current") for code in codes[1:]]
+    for workers, num_envs in variants:
+        label = _label(workers, num_envs)
+        for code, reference in pairs:
+            now, then = summary.get(f"{code}{label}"), summary.get(f"{reference}{label}")
             if now and then:
                 ratios = {k: now[k] / then[k] for k in RATIO_KEYS if then.get(k)}
-                summary[f"ratio{label}"] = ratios
+                # the first pair keeps the key it had before there were variants
+                name = "ratio" if (code, reference) == pairs[0] else f"ratio {code} / {reference}"
+                summary[f"{name}{label}"] = ratios
                 print(
-                    f"current / {args.baseline_rev}{label}: whole loop "
+                    f"{code} / {reference}{label}: whole loop "
                     f"{ratios['agent_steps_per_s']:.2f}x, sampling "
                     f"{ratios['sample_agent_steps_per_s']:.2f}x"
                 )
