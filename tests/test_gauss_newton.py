@@ -230,3 +230,26 @@ def test_bad_input_is_refused():
     assert TRPOStepConfig().fvp == "autograd"  # the default stays: other round-off
     w = mean_weights(torch.Size([2, 3]), None, torch.float64)
     assert w.shape == (2, 3) and w.sum().item() == pytest.approx(1.0)
+
+
+def test_subsampled_products_are_those_of_the_kept_rows():
+    """--cg-subsample with Gauss–Newton: the products run on the rows the subsample keeps (a
+    forward pass of their own), and the step equals the double-backprop one on the same rows."""
+    policy, batch, actions, advantages, old_log_probs = _step_problem("shared", "mlp", DISCRETE)
+    kept = []
+
+    def first_rows(obs, fraction):
+        kept.append(int(fraction * len(obs)))
+        return obs[: kept[-1]]
+
+    results = {}
+    for method in ("autograd", "gauss_newton"):
+        net = copy.deepcopy(policy)
+        config = TRPOStepConfig(fvp=method, cg_iters=5, fvp_subsample=0.5)
+        info = trpo_step(
+            net, _call, batch, actions, advantages, old_log_probs, config, subsample_fn=first_rows
+        )
+        assert info["status"] == "accepted"
+        results[method] = flat_params(net)
+    assert kept == [10, 10]
+    torch.testing.assert_close(results["gauss_newton"], results["autograd"], rtol=1e-9, atol=1e-12)

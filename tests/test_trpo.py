@@ -135,6 +135,23 @@ def test_conjugate_gradient_solves_spd_system() -> None:
     torch.testing.assert_close(x, torch.linalg.solve(A, b), rtol=0, atol=1e-6)
 
 
+def test_conjugate_gradient_returns_the_product_of_its_solution() -> None:
+    torch.manual_seed(3)
+    m = torch.randn(6, 6, dtype=torch.float64)
+    A = m @ m.T + torch.eye(6, dtype=torch.float64)
+    b = torch.randn(6, dtype=torch.float64)
+    for iters in (2, 6):  # a partial solution too: A x of that x, not b
+        x, Ax = conjugate_gradient(lambda v: A @ v, b, iters=iters, with_product=True)
+        torch.testing.assert_close(x, conjugate_gradient(lambda v: A @ v, b, iters=iters))
+        torch.testing.assert_close(Ax, A @ x)
+    blocks = torch.stack([A, 2 * A])
+    B = torch.stack([b, -b])
+    x, Ax = grouped_conjugate_gradient(
+        lambda v: torch.einsum("gij,gj->gi", blocks, v), B, iters=3, with_product=True
+    )
+    torch.testing.assert_close(Ax, torch.einsum("gij,gj->gi", blocks, x))
+
+
 def test_conjugate_gradient_stops_early() -> None:
     calls = []
 

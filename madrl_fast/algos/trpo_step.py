@@ -120,8 +120,12 @@ def _mean_kl(old_dist: Distribution, dist: Distribution, mask: Tensor | None) ->
 
 
 def conjugate_gradient(
-    Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
-) -> Tensor:
+    Avp: Callable[[Tensor], Tensor],
+    b: Tensor,
+    iters: int,
+    tol: float = 1e-10,
+    with_product: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
     """Approximately solves A x = b for a symmetric positive-definite A known only through A·v.
 
     Args:
@@ -130,11 +134,16 @@ def conjugate_gradient(
         iters: most iterations (= calls of ``Avp``); exact after P iterations in exact arithmetic.
         tol: stop once the squared residual ‖b − A x‖² falls below this.
 
+        with_product: also return A x, accumulated from the products CG made (Σ α_k A p_k:
+            A x without one more call of ``Avp``, equal to it up to round-off).
+
     Returns:
-        x (P,), starting from x = 0.  Stops early if the curvature pᵀAp along a search direction
-        is not positive (A not positive-definite there, e.g. through round-off).
+        x (P,), starting from x = 0 (with ``with_product``: ``(x, A x)``).  Stops early if the
+        curvature pᵀAp along a search direction is not positive (A not positive-definite there,
+        e.g. through round-off).
     """
     x = torch.zeros_like(b)
+    Ax = torch.zeros_like(b) if with_product else None
     r = b.clone()  # residual b − A x
     p = b.clone()  # search direction, A-conjugate to the previous ones
     rr = torch.dot(r, r)
@@ -147,11 +156,13 @@ def conjugate_gradient(
             break
         alpha = rr / curvature
         x = x + alpha * p
+        if Ax is not None:
+            Ax = Ax + alpha * Ap
         r = r - alpha * Ap
         rr_next = torch.dot(r, r)
         p = r + (rr_next / rr) * p
         rr = rr_next
-    return x
+    return (x, Ax) if Ax is not None else x
 
 
 # ---------------------------------------------------------------------------------------------
@@ -397,10 +408,14 @@ def trpo_step(
     else:
         fvp = make_fisher_vector_product(policy, dist_fn, batch, config, mask, old_dist, dist)
     del dist
-    s = conjugate_gradient(fvp, g / grad_norm, config.cg_iters)  # (P,)
-
-    # 3. Full step on the boundary of the quadratic trust region: ½ (βs)ᵀ F (βs) = Δ.
-    sFs = torch.dot(s, fvp(s)).item()
+    # 3. Full step on the boundary of the quadratic trust region: ½ (βs)ᵀ F (βs) = Δ.  With
+    # Gauss–Newton products (other round-off anyway) F s comes from CG's own products.
+    if config.fvp == "gauss_newton":
+        s, Fs = conjugate_gradient(fvp, g / grad_norm, config.cg_iters, with_product=True)
+    else:
+        s = conjugate_gradient(fvp, g / grad_norm, config.cg_iters)  # (P,)
+        Fs = fvp(s)
+    sFs = torch.dot(s, Fs).item()
     del fvp  # frees the products' graphs before the line search
     cg.__exit__(None, None, None)
     if not (math.isfinite(sFs) and sFs > 0.0):
@@ -591,14 +606,20 @@ def _grouped_gauss_newton_fvp(
 
 
 def grouped_conjugate_gradient(
-    Avp: Callable[[Tensor], Tensor], b: Tensor, iters: int, tol: float = 1e-10
-) -> Tensor:
+    Avp: Callable[[Tensor], Tensor],
+    b: Tensor,
+    iters: int,
+    tol: float = 1e-10,
+    with_product: bool = False,
+) -> Tensor | tuple[Tensor, Tensor]:
     """``conjugate_gradient`` run independently on each row of ``b`` (G, P) for a block-diagonal A.
 
     ``Avp`` maps (G, P) -> (G, P), row j being A_j v_j.  Each row has its own step sizes, and a
     row stops (keeps its x) once its residual is below ``tol`` or its curvature is not positive.
+    ``with_product``: also return A x from CG's own products, as ``conjugate_gradient``.
     """
     x = torch.zeros_like(b)
+    Ax = torch.zeros_like(b) if with_product else None
     r, p = b.clone(), b.clone()
     rr = (r * r).sum(dim=1)  # (G,)
     active = torch.ones(len(b), dtype=torch.bool, device=b.device)
@@ -611,12 +632,14 @@ def grouped_conjugate_gradient(
         active = active & (curvature > 0)
         alpha = torch.where(active, rr / torch.where(active, curvature, 1.0), 0.0)[:, None]
         x = x + alpha * p
+        if Ax is not None:
+            Ax = Ax + alpha * Ap
         r = r - alpha * Ap
         rr_next = (r * r).sum(dim=1)
         beta = torch.where(active, rr_next / torch.where(active, rr, 1.0), 0.0)[:, None]
         p = torch.where(active[:, None], r + beta * p, p)
         rr = torch.where(active, rr_next, rr)
-    return x
+    return (x, Ax) if Ax is not None else x
 
 
 def grouped_trpo_step(
@@ -707,8 +730,12 @@ def grouped_trpo_step(
         fvp = _grouped_fd_fvp(lambda: kls(dist_fn(policy, batch)).sum(), params, config)
     del dist
     unit = g / torch.where(live, grad_norm, 1.0)[:, None]
-    s = grouped_conjugate_gradient(fvp, unit, config.cg_iters)  # (G, P_g)
-    sFs = (s * fvp(s)).sum(dim=1)
+    if gauss_newton:  # F s from CG's own products, as in trpo_step
+        s, Fs = grouped_conjugate_gradient(fvp, unit, config.cg_iters, with_product=True)
+    else:
+        s = grouped_conjugate_gradient(fvp, unit, config.cg_iters)  # (G, P_g)
+        Fs = fvp(s)
+    sFs = (s * Fs).sum(dim=1)
     del fvp  # frees the products' graphs before the line search
     for j in range(groups):
         if status[j] == "pending" and not (math.isfinite(sFs[j].item()) and sFs[j].item() > 0):
