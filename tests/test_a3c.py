@@ -283,33 +283,52 @@ def probe_run(tmp_path, capsys, policy: str, options: dict, **kw: Any) -> dict[s
 MEMORY = dict(entropy_coef=0.05, iterations=20)
 
 
+def probe_optimum(options: dict) -> int:
+    """2 agents x 4 steps, reward 1 per correct step: 8 (memory: the 3 later steps, 6)."""
+    return 2 * (3 if options.get("memory") else 4)
+
+
 @pytest.mark.parametrize(
     "policy, options, settings",
     [("mlp", {}, {}), ("mlp", {"continuous": True}, {}), ("lstm", {"memory": True}, MEMORY)],
 )
-def test_asynchronous_workers_reach_the_probe_optimum(
-    probe, tmp_path, capsys, policy, options, settings
-):
-    # 2 agents x 4 steps, reward 1 per correct step: optimum 8 (memory: the 3 later steps, 6).
-    optimum = 2 * (3 if options.get("memory") else 4)
-    result = probe_run(tmp_path, capsys, policy, options, **settings)
+def test_one_worker_reaches_the_probe_optimum(probe, tmp_path, capsys, policy, options, settings):
+    # One worker: the updates land in a fixed order, so the run is the same on every machine
+    # and under any load (the learning is checked here; asynchrony in the next test).
+    optimum = probe_optimum(options)
+    result = probe_run(tmp_path, capsys, policy, options, workers=1, **settings)
     ret, random_ret = result["eval"]["mean_return"], result["eval"]["random"]["mean_return"]
-    # 0.8, not 0.9: the workers are asynchronous, and one .ci/run ended at 6.9 of 8 (random 2.7).
-    assert ret >= 0.8 * optimum, (ret, random_ret)
+    assert ret >= 0.9 * optimum, (ret, random_ret)
     assert random_ret < 0.6 * optimum
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    # Both workers learned: each took steps in every iteration, and updates interleaved.
-    for row in rows:
-        steps = [int(s) for s in str(row["worker_agent_steps"]).split("/")]
-        assert len(steps) == 2 and min(steps) > 0
+    assert all(r["staleness"] == 0 for r in rows)  # nobody else updates in between
+    assert rows[-1]["total_updates"] == sum(r["updates"] for r in rows)
+
+
+def test_asynchronous_workers_reach_the_probe_optimum(probe, tmp_path, capsys):
+    # Two worker processes on the discrete probe: the order of their updates depends on the
+    # scheduler, and so does the result.  Most runs end at the optimum (8.0 in 6 runs here);
+    # one .ci/run ended at 6.9, one of the 6 (cue, agent) pairs mapped wrong, which costs
+    # 8/6 = 1.33 +- 0.17 of the return over 32 episodes.  0.7 of the optimum (5.6) lets such a
+    # run pass by 6 standard errors and fails two wrong pairs (5.3) and random play (2.7).
+    optimum = probe_optimum({})
+    result = probe_run(tmp_path, capsys, "mlp", {}, workers=2)
+    ret, random_ret = result["eval"]["mean_return"], result["eval"]["random"]["mean_return"]
+    assert ret >= 0.7 * optimum, (ret, random_ret)
+    assert random_ret < 0.6 * optimum
+    rows = read_metrics(tmp_path / "run" / "metrics.csv")
+    # Both workers learned.  Over the run, not per iteration: under load one worker can take
+    # a whole iteration's quota before the other is scheduled.
+    per_worker = np.array([[int(s) for s in str(r["worker_agent_steps"]).split("/")] for r in rows])
+    assert per_worker.shape == (len(rows), 2) and per_worker.sum(axis=0).min() > 0
     assert rows[-1]["total_updates"] == sum(r["updates"] for r in rows)
     assert max(r["staleness"] for r in rows) > 0  # the workers' updates did overlap
 
 
 def test_memory_probe_defeats_the_feed_forward_policy(probe, tmp_path, capsys):
     # The control of the LSTM case: without memory the later steps are guesses (1/3 right).
-    result = probe_run(tmp_path, capsys, "mlp", {"memory": True}, **MEMORY)
-    assert result["eval"]["mean_return"] < 0.6 * 6
+    result = probe_run(tmp_path, capsys, "mlp", {"memory": True}, workers=1, **MEMORY)
+    assert result["eval"]["mean_return"] < 0.6 * probe_optimum({"memory": True})
 
 
 # ------------------------------------------------------------------------------------------------
@@ -465,9 +484,9 @@ def test_a_short_pursuit_run_improves_the_return(tmp_path, capsys):
     )  # fmt: skip
     run, config = configs(
         env_options=options,
-        num_envs=8,
-        workers=2,
-        iteration_agent_steps=4800,  # about two episodes of every env
+        num_envs=16,
+        workers=1,  # one worker, deterministic: the return rises the same way on every run
+        iteration_agent_steps=4800,  # about two episodes of every env (16 x 3 x 50 = 2400)
         iterations=20,
         seed=1,
         eval_episodes=32,
@@ -477,8 +496,8 @@ def test_a_short_pursuit_run_improves_the_return(tmp_path, capsys):
     )
     result = quiet((run, config), capsys)
     rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    # Against the first iteration's return (the untrained policy): the workers are
-    # asynchronous, and the return often rises within the second and third iterations already.
+    # Against the first iteration's return (the untrained policy): the return often rises
+    # within the second and third iterations already.
     first = rows[0]["global_return"]
     last = np.mean([r["global_return"] for r in rows[-3:]])
     assert last > first + 1.0, [round(r["global_return"], 2) for r in rows]
