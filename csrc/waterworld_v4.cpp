@@ -135,15 +135,21 @@ void WaterworldV4World::Reset(float* rows) {
   if (!avoid) place_obstacle();
   for (auto* group : {&pursuers_, &food_, &poison_})
     for (Body& b : *group) b.bx = b.by = 0.0, b.touching = 0;
+  ClearContacts();
+  step_ = 0;
+  Observe(rows);
+}
+
+// The contact indicators, capture counters and episode counts, all zero at an episode's start
+// (Reset) and after SetState (which starts the episode from the given bodies).
+void WaterworldV4World::ClearContacts() {
   std::fill(food_contact_.begin(), food_contact_.end(), 0);
   std::fill(poison_contact_.begin(), poison_contact_.end(), 0);
   std::fill(food_counter_.begin(), food_counter_.end(), 0);
   std::fill(touched_food_.begin(), touched_food_.end(), 0);
   std::fill(poisoned_.begin(), poisoned_.end(), 0);
   std::fill(ate_.begin(), ate_.end(), 0);
-  step_ = 0;
   ep_food_ = ep_poison_ = ep_wall_ = ep_obstacle_ = 0;
-  Observe(rows);
 }
 
 WaterworldV4World::Outcome WaterworldV4World::Step(const float* actions, float* rows) {
@@ -493,14 +499,8 @@ void WaterworldV4World::SetState(const MadrlWaterworldState& s, float* rows) {
   in(&pursuers_, s.pursuer_pos, s.pursuer_vel);
   in(&food_, s.food_pos, s.food_vel);
   in(&poison_, s.poison_pos, s.poison_vel);
-  std::fill(food_contact_.begin(), food_contact_.end(), 0);
-  std::fill(poison_contact_.begin(), poison_contact_.end(), 0);
-  std::fill(food_counter_.begin(), food_counter_.end(), 0);
-  std::fill(touched_food_.begin(), touched_food_.end(), 0);
-  std::fill(poisoned_.begin(), poisoned_.end(), 0);
-  std::fill(ate_.begin(), ate_.end(), 0);
+  ClearContacts();
   step_ = s.step;
-  ep_food_ = ep_poison_ = ep_wall_ = ep_obstacle_ = 0;
   Observe(rows);
 }
 

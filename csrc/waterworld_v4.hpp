@@ -70,6 +70,7 @@ class WaterworldV4World {
   void PoisonContacts(Outcome* outcome);
   void Capture(int pursuer, int food, Outcome* outcome);
   void Observe(float* rows) const;
+  void ClearContacts();
   // The nearest-object channel of one class for pursuer p (spec 2.7, waterworld_v4's argmin).
   void SenseClass(const Body& p, const Body* group, size_t count, double radius,
                   double max_speed, int skip, float* dist, float* speed) const;
