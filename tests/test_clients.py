@@ -483,6 +483,8 @@ print("RESULT", json.dumps({"steps": int(runners["num_env_steps_sampled"]),
 """
 
 
+# With the Ray tests on one xdist worker (tests/test_ray_cluster.py: why).
+@pytest.mark.xdist_group("ray")
 def test_one_rllib_ppo_iteration_through_parallel_pettingzoo_env():
     """In a subprocess (Ray starts its own services); about 30 s, most of it Ray's start."""
     need("ray")

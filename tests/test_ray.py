@@ -40,6 +40,9 @@ LEARNING_ENV = dict(
 NOT_COMPARED = {"wall_time_s", "agent_steps_per_s", "sample_agent_steps_per_s"}
 NOT_COMPARED |= set(RaySource.metric_fields)
 
+# Every Ray test shares one xdist worker (tests/test_ray_cluster.py: why).
+pytestmark = pytest.mark.xdist_group("ray")
+
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray():

@@ -3,6 +3,11 @@ node): the workers spread over both nodes and the batches are still the local so
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+from pathlib import Path
+
 import numpy as np
 import pytest
 import ray
@@ -19,18 +24,60 @@ from madrl_fast.sources.ray_workers import RaySource
 TINY_ENV = dict(x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5, obs_range=3)
 
 
+# Every Ray test shares one xdist worker: a cluster's head writes its address where a plain
+# ray.init() in another worker would find and join it.
+pytestmark = pytest.mark.xdist_group("ray")
+
+# A node's raylet waits a fixed 15 s for its dashboard agent (a Python process) to write its
+# ports, and aborts if it has not (it did, while training runs shared the cores: the agent's
+# imports took longer); Ray then reports "timed out during startup" after its own 30 s.  Such a
+# start is retried, from scratch, up to NODE_TRIES times.
+NODE_TRIES = 4
+NODE_START_S = 300.0  # for all nodes to show up once started (Ray's default 30 s)
+
+
+def _children() -> set[int]:
+    """This process's child processes (Linux /proc): where a failed node's processes are."""
+    me, found = os.getpid(), set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        if int(fields[1]) == me:
+            found.add(int(stat.parent.name))
+    return found
+
+
+def _add_node(cluster: Cluster) -> None:
+    for attempt in range(1, NODE_TRIES + 1):
+        before = _children()
+        try:
+            cluster.add_node(wait=False, num_cpus=1, include_dashboard=False)
+            return
+        except Exception as e:
+            if "timed out during startup" not in str(e) or attempt == NODE_TRIES:
+                raise
+            for pid in _children() - before:  # the failed node's GCS, raylet, reaper, ...
+                with contextlib.suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                with contextlib.suppress(ChildProcessError):
+                    os.waitpid(pid, 0)
+
+
 @pytest.fixture(scope="module")
 def two_nodes():
-    # No dashboards: less to start (a raylet must register within Ray's fixed 30 s).
-    cluster = Cluster(
-        initialize_head=True, head_node_args={"num_cpus": 1, "include_dashboard": False}
-    )
-    cluster.add_node(num_cpus=1, include_dashboard=False)
-    ray.init(address=cluster.address, log_to_driver=False)
-    cluster.wait_for_nodes()
-    yield cluster
-    ray.shutdown()
-    cluster.shutdown()
+    # No dashboards: less to start.  The head is up before the second node is added.
+    cluster = Cluster()
+    try:
+        for _ in range(2):
+            _add_node(cluster)
+            cluster.wait_for_nodes(timeout=NODE_START_S)
+        ray.init(address=cluster.address, log_to_driver=False)
+        yield cluster
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
 
 
 def _no_nan(row: dict) -> dict:
