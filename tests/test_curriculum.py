@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+import torch
 
 from madrl_fast.curriculum import DirichletSchedule, lesson_name, parse_lessons
 
@@ -141,3 +142,75 @@ def test_record_rejects_bad_lessons_and_scores():
         s.record(3, 1.0)
     with pytest.raises(ValueError, match="score"):
         s.record(0, math.inf)
+
+
+# -- the trial evaluation (sources.curriculum): split into groups, the same score ---------------
+
+
+def _policy_actor(env, kind="mlp"):
+    from madrl_fast.actors import TorchActor
+    from madrl_fast.schemes import build_scheme_policy
+
+    torch.manual_seed(3)
+    policy = build_scheme_policy(
+        "shared", kind, env.single_observation_space, env.single_action_space, env.num_agents, (8,)
+    )
+    return TorchActor(policy, env.single_action_space, "stochastic")
+
+
+class _CountedSteps:
+    """A vector env that counts its step calls (to see that a finished group stops)."""
+
+    def __init__(self, env):
+        self.env, self.num_envs, self.steps = env, env.num_envs, 0
+
+    def reset(self, seed=None):
+        return self.env.reset(seed=seed)
+
+    def step(self, actions):
+        self.steps += 1
+        return self.env.step(actions)
+
+
+@pytest.mark.parametrize(
+    "task, options, kind, episodes",
+    [
+        ("multiwalker", dict(n_walkers=3), "mlp", 10),
+        ("multiwalker", dict(n_walkers=2), "gru", 14),  # recurrent carry; 2 episodes an env
+        ("pursuit", dict(n_pursuers=3, n_evaders=4, max_cycles=40), "mlp", 9),
+    ],
+)
+def test_grouped_evaluation_scores_exactly_as_one_wide_env(task, options, kind, episodes):
+    import madrl_fast as mf
+    from madrl_fast.sources.curriculum import eval_groups, evaluate_score
+
+    n = min(episodes, 8)
+    wide = mf.make(task, num_envs=n, seed=11, **options)
+    actor = _policy_actor(wide, kind)
+    torch.manual_seed(5)
+    reference = evaluate_score(wide, actor, episodes, seed=7)
+    parts = eval_groups(n, 3)
+    assert [size for _, size in parts] == [3, 2, 3] and parts[1][0] == 3
+    groups = [
+        _CountedSteps(mf.make(task, num_envs=size, seed=11, first_env=lo, **options))
+        for lo, size in parts
+    ]
+    torch.manual_seed(5)
+    assert evaluate_score(groups, actor, episodes, seed=7) == reference
+    if task == "multiwalker":  # episodes end at falls: the groups finish at different steps
+        assert len({g.steps for g in groups}) > 1
+    # Guard: groups without first_env replay env 0's streams, and score otherwise.
+    clones = [mf.make(task, num_envs=size, seed=11, **options) for _, size in parts]
+    torch.manual_seed(5)
+    assert evaluate_score(clones, actor, episodes, seed=7) != reference
+    for env in [wide, *(g.env for g in groups), *clones]:
+        env.close()
+
+
+def test_eval_groups_split_evenly_and_never_empty():
+    from madrl_fast.sources.curriculum import eval_groups
+
+    assert eval_groups(20, 4) == [(0, 5), (5, 5), (10, 5), (15, 5)]
+    assert eval_groups(3, 4) == [(0, 1), (1, 1), (2, 1)]
+    assert eval_groups(7, 1) == [(0, 7)]
+    assert sum(size for _, size in eval_groups(64, 4)) == 64

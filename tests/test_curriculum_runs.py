@@ -9,6 +9,7 @@ from typing import Any
 import pytest
 
 from madrl_fast import registry
+from madrl_fast.algos.trpo import TRPOConfig
 from madrl_fast.runner import RunConfig, train
 from madrl_fast.runner.loop import prepare
 from madrl_fast.runner.metrics import read_metrics
@@ -156,3 +157,30 @@ def test_evaluate_plays_a_shared_policy_at_another_agent_count(probe, tmp_path, 
         evaluate_main([str(tmp_path / "concurrent"), "--env-option", "n_agents=3"])
     assert exc.value.code == 2
     assert "only a shared-parameter policy" in capsys.readouterr().err
+
+
+def test_trial_evaluations_play_on_groups_where_the_task_has_first_env(probe, tmp_path):
+    # The probe env's streams do not follow an env index: one env of all 16 episodes.
+    session = prepare(*configs(**settings(tmp_path)))
+    try:
+        (env,) = session.source._eval_envs(2)
+        assert (env.num_envs, env.num_agents) == (16, 3)
+    finally:
+        session.source.close()
+    # A kernel env: 20 envs in 4 groups, each the slice first_env... of the one wide env.
+    run = RunConfig(
+        env="pursuit",
+        curriculum="n_pursuers=2,3",
+        lesson_threshold=1e9,
+        stop_threshold=1e9,
+        progress=False,
+        run_dir=str(tmp_path / "pursuit"),
+    )
+    session = prepare(run, TRPOConfig())
+    try:
+        groups = session.source._eval_envs(1)
+        assert [(g.first_env, g.num_envs, g.num_agents) for g in groups] == [
+            (lo, 5, 3) for lo in (0, 5, 10, 15)
+        ]
+    finally:
+        session.source.close()

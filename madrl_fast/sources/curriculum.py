@@ -4,10 +4,20 @@ One ``LocalSource`` per lesson, each over its own vector env built on first use 
 (never rebuilt between trials), each with its own actor over the one shared policy (a recurrent
 carry has the lesson's agent count).  A trial is ``iterations_per_trial`` batches from one
 lesson; after it the current policy is evaluated on that lesson (``eval_episodes`` complete
-episodes on an evaluation env of its own, seeded from the run's seed and the trial number, with
+episodes on evaluation envs of its own, seeded from the run's seed and the trial number, with
 torch's generator forked so that training draws are not disturbed) and the score goes to the
 schedule (``curriculum.DirichletSchedule``); every ``trials_per_round`` trials the schedule's
 shift rule runs.  ``finished`` turns True when the stop rule passes; the runner then stops.
+
+Cost of the evaluation: each of its E envs plays its first ``ceil(episodes / E)`` episodes, so
+it lasts as long as the longest of them (a Multi-Walker episode that does not fall runs 500
+steps, most untrained ones fall within 150), and an env that is done would go on stepping
+until then.  The E envs are therefore split into up to ``EVAL_GROUPS`` vector envs (envs
+``lo…hi-1`` of the E, ``first_env=lo``: the same random streams as one E-wide env) and a group
+whose envs are all done stops stepping.  The policy still acts on all E rows every step (the
+done ones on their last observation), so its draws, and the score, are those of the one E-wide
+env bit for bit (``tests/test_curriculum.py``); only the wasted env steps go.  A task whose env
+does not key its streams by env index (no ``first_env``) is evaluated as one env.
 
 The score of an evaluation is REF's: the mean undiscounted episode return under the training
 reward, averaged over agents (spec 5.7), which is what the paper's thresholds are in.
@@ -32,26 +42,53 @@ from madrl_fast.seeding import CURRICULUM_EVAL_KEY, CURRICULUM_TRAIN_KEY, seed_f
 from madrl_fast.sources.local import LocalSource
 
 MAX_EVAL_ENVS = 64
+# Vector envs an evaluation's envs are split into: more groups stop more of the done envs'
+# steps, but each costs one env call a step while all are running (module docstring).
+EVAL_GROUPS = 4
 
 
-def evaluate_score(env: Any, actor: Any, episodes: int, seed: int) -> float:
+def evaluate_score(envs: Any, actor: Any, episodes: int, seed: int) -> float:
     """Mean over ``episodes`` complete episodes of the per-agent return (training reward),
-    averaged over agents; each env plays its first ``ceil(episodes / E)`` episodes."""
-    rounds = math.ceil(episodes / env.num_envs)
-    returns = np.zeros((rounds, env.num_envs))
-    counts = np.zeros(env.num_envs, np.int64)
-    obs, _ = env.reset(seed=seed)
+    averaged over agents; each of the E envs plays its first ``ceil(episodes / E)`` episodes.
+
+    ``envs``: one vector env, or a list of them that together are the E envs (group k holds
+    envs ``lo_k…``, made with ``first_env=lo_k``); every one is reset with ``seed``.  A group
+    stops stepping once its envs have played their episodes; the actor keeps acting on all E
+    rows, so the result does not depend on the split."""
+    groups = list(envs) if isinstance(envs, list | tuple) else [envs]
+    bounds = np.cumsum([0] + [g.num_envs for g in groups])
+    num_envs = int(bounds[-1])
+    rounds = math.ceil(episodes / num_envs)
+    returns = np.zeros((rounds, num_envs))
+    counts = np.zeros(num_envs, np.int64)
+    obs = np.concatenate([g.reset(seed=seed)[0] for g in groups])
     actor.reset(None)
-    while counts.min() < rounds:
-        obs, _, _, _, info = env.step(actor(obs))
-        done = info["_episode"]
+    running = list(range(len(groups)))
+    while running:
+        actions = actor(obs)
+        done = np.zeros(num_envs, bool)
+        for k in running:
+            lo, hi = bounds[k], bounds[k + 1]
+            obs[lo:hi], _, _, _, info = groups[k].step(actions[lo:hi])
+            ended = info["_episode"]
+            if ended.any():
+                per_agent = info["episode"]["return"].mean(axis=1)
+                for e in np.flatnonzero(ended & (counts[lo:hi] < rounds)):
+                    returns[counts[lo + e], lo + e] = per_agent[e]
+                    counts[lo + e] += 1
+                done[lo:hi] = ended
         if done.any():
-            per_agent = info["episode"]["return"].mean(axis=1)
-            for e in np.flatnonzero(done & (counts < rounds)):
-                returns[counts[e], e] = per_agent[e]
-                counts[e] += 1
             actor.reset(done)
+        running = [k for k in running if counts[bounds[k] : bounds[k + 1]].min() < rounds]
     return float(returns.reshape(-1)[:episodes].mean())
+
+
+def eval_groups(num_envs: int, groups: int = EVAL_GROUPS) -> list[tuple[int, int]]:
+    """``(first_env, num_envs)`` of each group: ``num_envs`` split into ``groups`` contiguous
+    parts (or fewer, none empty) as even as possible."""
+    groups = max(1, min(groups, num_envs))
+    edges = [round(i * num_envs / groups) for i in range(groups + 1)]
+    return [(lo, hi - lo) for lo, hi in zip(edges, edges[1:], strict=False)]
 
 
 class CurriculumSource:
@@ -75,6 +112,7 @@ class CurriculumSource:
         trials_per_round: int,
         eval_episodes: int,
         owned_env: Any = None,
+        eval_groups: int = EVAL_GROUPS,
     ) -> None:
         self.lessons = lessons
         self.make_env, self.make_actor = make_env, make_actor
@@ -84,9 +122,10 @@ class CurriculumSource:
         self.iterations_per_trial = iterations_per_trial
         self.trials_per_round = trials_per_round
         self.eval_episodes = eval_episodes
+        self.eval_groups = eval_groups  # a cost setting only: the scores do not depend on it
         self.owned_env = owned_env  # closed with the source (the run's env, kept for its spaces)
         self.sources: dict[int, LocalSource] = {}
-        self.eval_envs: dict[int, Any] = {}  # lesson -> its evaluation env
+        self.eval_envs: dict[int, list[Any]] = {}  # lesson -> its evaluation envs (groups)
         self.lesson: int | None = None  # the current trial's lesson
         self.trial_iterations = 0  # batches of the current trial so far
         self.trials = 0  # trials finished (evaluated)
@@ -122,18 +161,33 @@ class CurriculumSource:
     def _env_seed(self, lesson: int) -> int:
         return seed_for(self.seed, CURRICULUM_TRAIN_KEY, lesson)
 
+    def _eval_envs(self, lesson: int) -> list[Any]:
+        """The lesson's evaluation envs: ``min(eval_episodes, MAX_EVAL_ENVS)`` envs in groups
+        (``eval_groups``), or one env where the task has no ``first_env``."""
+        n, options = min(self.eval_episodes, MAX_EVAL_ENVS), self.lessons[lesson]
+        seed = self._env_seed(lesson)
+        parts = eval_groups(n, self.eval_groups)
+        first = self.make_env(options, parts[0][1], seed)
+        if len(parts) == 1 or getattr(first, "first_env", None) != 0:
+            if len(parts) == 1:
+                return [first]
+            first.close()  # its envs' streams do not follow their index: one E-wide env
+            return [self.make_env(options, n, seed)]
+        rest = [self.make_env({**options, "first_env": lo}, size, seed) for lo, size in parts[1:]]
+        return [first, *rest]
+
     def _finish_trial(self) -> None:
         """Evaluates the trial's lesson with the current policy; the round's end if due."""
         lesson = self.lesson
         assert lesson is not None
         if lesson not in self.eval_envs:
-            n = min(self.eval_episodes, MAX_EVAL_ENVS)
-            self.eval_envs[lesson] = self.make_env(self.lessons[lesson], n, self._env_seed(lesson))
-        env = self.eval_envs[lesson]
+            self.eval_envs[lesson] = self._eval_envs(lesson)
         seed = seed_for(self.seed, CURRICULUM_EVAL_KEY, self.trials)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(seed % 2**63)
-            self.last_score = evaluate_score(env, self.make_actor(), self.eval_episodes, seed)
+            self.last_score = evaluate_score(
+                self.eval_envs[lesson], self.make_actor(), self.eval_episodes, seed
+            )
         self.schedule.record(lesson, self.last_score)
         self.trials += 1
         self.trial_iterations = 0
@@ -194,8 +248,9 @@ class CurriculumSource:
     def close(self) -> None:
         for source in self.sources.values():
             source.close()
-        for env in self.eval_envs.values():
-            env.close()
+        for envs in self.eval_envs.values():
+            for env in envs:
+                env.close()
         self.sources, self.eval_envs = {}, {}
         if self.owned_env is not None:
             self.owned_env.close()
