@@ -45,6 +45,8 @@ def test_trpo_rates_and_a_breakdown_that_adds_up():
     result = bench_train.measure(args)
     assert result["iterations"] == 2 and result["agent_steps_per_iteration"] == 32
     assert result["agent_steps_per_s"] > 0 and result["sample_agent_steps_per_s"] > 0
+    assert result["agent_steps_per_cpu_s"] > 0
+    assert "iteration_done" not in vars(timing.TIMER)  # the CPU marks' wrapper is gone
     # sampling alone is faster than the whole loop it is part of
     assert result["sample_agent_steps_per_s"] > result["agent_steps_per_s"]
     b = result["breakdown"]
@@ -158,11 +160,11 @@ def test_a_variant_is_its_own_flags_and_leaves_the_others():
 def test_a_variant_is_measured_beside_the_current_code(capsys):
     argv = _args("--set", "batch_size=16", "--set", "hidden=(8,)", "--iterations", "1")
     results = bench_train.main([*argv, "--variant", "fvp=gauss_newton"])
-    best = results["best"]
-    assert best["current fvp=gauss_newton"]["learner"]["fvp"] == "gauss_newton"
-    assert best["current"]["learner"]["fvp"] == "autograd"
-    assert best["ratio current fvp=gauss_newton / current"]["agent_steps_per_s"] > 0
-    assert "current fvp=gauss_newton / current" in capsys.readouterr().out
+    best = results["best"]  # keys end with the --num-envs label
+    assert best["current fvp=gauss_newton 2 envs"]["learner"]["fvp"] == "gauss_newton"
+    assert best["current 2 envs"]["learner"]["fvp"] == "autograd"
+    assert best["ratio current fvp=gauss_newton / current 2 envs"]["agent_steps_per_s"] > 0
+    assert "current fvp=gauss_newton / current 2 envs" in capsys.readouterr().out
 
 
 def test_a_measurement_runs_in_a_subprocess_from_a_package_root():

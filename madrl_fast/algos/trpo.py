@@ -87,9 +87,9 @@ class TRPOConfig(LearnerConfig):
     """Damping of the Fisher-vector product."""
     fvp: Literal["autograd", "gauss_newton", "finite_difference"] = "autograd"
     """Fisher-vector products: double backprop of the KL (default), Gauss-Newton J^T M J v
-    (the same matrix at the old policy in fewer passes, about 1.4x faster; opt-in, as its other
-    round-off, amplified by conjugate gradient, changes the learning results), or finite
-    differences (REF's GRU path)."""
+    (the same matrix at the old policy in fewer passes: conjugate gradient 1.45x faster, the
+    whole loop 1.3-1.5x, on Pursuit's paper batch; opt-in, as its other round-off, amplified by
+    conjugate gradient, changes the learning results), or finite differences (REF's GRU path)."""
     cg_subsample: float = 1.0
     """Fraction of the batch the Fisher-vector products (conjugate gradient) use, as rllab's
     subsample_factor; 1 = all (default). Rows (feed-forward) or envs (recurrent) are drawn

@@ -133,7 +133,6 @@ def conjugate_gradient(
         b: right-hand side (P,).
         iters: most iterations (= calls of ``Avp``); exact after P iterations in exact arithmetic.
         tol: stop once the squared residual ‖b − A x‖² falls below this.
-
         with_product: also return A x, accumulated from the products CG made (Σ α_k A p_k:
             A x without one more call of ``Avp``, equal to it up to round-off).
 

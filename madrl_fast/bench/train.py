@@ -8,9 +8,11 @@ with ``madrl_fast.timing`` switched on, and reports:
 
 * the whole loop's agent-steps/s (the measured iterations' agent-steps over their
   ``wall_time_s``: collection, update and checkpoint) and the sampling alone's (the runner's
-  ``sample_agent_steps_per_s``); the off-policy learners also env steps/s and gradient
-  steps/s; ``--workers 1 2`` runs PS-A3C once per worker count, ``--num-envs 16 64 256``
-  once per env count;
+  ``sample_agent_steps_per_s``); the whole loop's agent-steps per CPU second of the process
+  (``time.process_time`` at each iteration's end, all its threads; not for PS-A3C, whose
+  workers are other processes), which a busy machine moves less than the wall-clock rate;
+  the off-policy learners also env steps/s and gradient steps/s; ``--workers 1 2`` runs
+  PS-A3C once per worker count, ``--num-envs 16 64 256`` once per env count;
 * the breakdown: the mean milliseconds per iteration of every timed section (policy forward,
   action sampling, env step, buffer writes, episode hooks; advantages, the policy step's
   gradient, Fisher-vector products + conjugate gradient and line search, baseline fit; replay
@@ -53,6 +55,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -211,6 +214,15 @@ def measure(
     learner = dataclasses.replace(defaults, **options)
     total = args.warmup + args.iterations
     timer = _timer()
+    cpu_marks: list[float] = []  # this process's CPU seconds at each iteration's end
+    if timer is not None:
+        closing = timer.iteration_done
+
+        def iteration_done() -> None:
+            closing()
+            cpu_marks.append(time.process_time())
+
+        timer.iteration_done = iteration_done  # an instance attribute: any revision's timer
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
         run = RunConfig(
             algo=args.algo,
@@ -233,8 +245,15 @@ def measure(
         finally:
             if timer is not None:
                 timer.disable()
+                del timer.iteration_done
         rows = read_metrics(Path(tmp) / "run" / "metrics.csv")
     result = _rates(rows, args.warmup, args.algo)
+    # CPU time moves less than wall time on a busy machine; PS-A3C's workers are other
+    # processes, and without warm-up there is no mark before the first measured iteration.
+    if args.algo != "a3c" and args.warmup > 0 and len(cpu_marks) == total:
+        steps = result["agent_steps_per_iteration"] * args.iterations
+        cpu_s = cpu_marks[-1] - cpu_marks[args.warmup - 1]
+        result["agent_steps_per_cpu_s"] = steps / cpu_s if cpu_s > 0 else math.nan
     result.update(algo=args.algo, env=args.env, workers=workers, num_envs=run.num_envs)
     result["learner"] = dataclasses.asdict(learner)
     result["breakdown"] = None if timer is None else _breakdown(timer.iterations[args.warmup :])
@@ -422,6 +441,11 @@ def format_result(label: str, r: dict[str, Any]) -> list[str]:
             f"    env steps/s {r['env_steps_per_s']:.0f}, gradient steps/s "
             f"{r['gradient_steps_per_s']:.1f}"
         )
+    if r.get("agent_steps_per_cpu_s"):
+        lines.append(
+            f"    whole loop per CPU second of this process {_rate(r['agent_steps_per_cpu_s'])} "
+            "agent-steps"
+        )
     if r.get("breakdown"):
         lines += format_breakdown(r["breakdown"])
     return lines
@@ -528,10 +552,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 # the first pair keeps the key it had before there were variants
                 name = "ratio" if (code, reference) == pairs[0] else f"ratio {code} / {reference}"
                 summary[f"{name}{label}"] = ratios
+                per_cpu = ratios.get("agent_steps_per_cpu_s")
                 print(
                     f"{code} / {reference}{label}: whole loop "
                     f"{ratios['agent_steps_per_s']:.2f}x, sampling "
                     f"{ratios['sample_agent_steps_per_s']:.2f}x"
+                    + ("" if per_cpu is None else f", whole loop per CPU second {per_cpu:.2f}x")
                 )
     results.update(runs=runs, best=summary)
     if args.json:
@@ -540,7 +566,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     return results
 
 
-RATIO_KEYS = ("agent_steps_per_s", "sample_agent_steps_per_s")
+RATIO_KEYS = ("agent_steps_per_s", "sample_agent_steps_per_s", "agent_steps_per_cpu_s")
 
 
 def _label(workers: int | None, num_envs: int | None) -> str:
@@ -555,9 +581,11 @@ def _record(record: dict[str, list[Any]], result: dict[str, Any] | str, label: s
         print(f"{label}: failed: {result}", flush=True)
         return
     record["results"].append(result)
+    per_cpu = result.get("agent_steps_per_cpu_s")
     print(
         f"{label}: whole loop {_rate(result['agent_steps_per_s'])} agent-steps/s, sampling "
-        f"{_rate(result['sample_agent_steps_per_s'])}",
+        f"{_rate(result['sample_agent_steps_per_s'])}"
+        + ("" if per_cpu is None else f", per CPU second {_rate(per_cpu)}"),
         flush=True,
     )
 
