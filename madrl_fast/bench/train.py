@@ -549,8 +549,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             now, then = summary.get(f"{code}{label}"), summary.get(f"{reference}{label}")
             if now and then:
                 ratios = {k: now[k] / then[k] for k in RATIO_KEYS if then.get(k)}
-                # the first pair keeps the key it had before there were variants
-                name = "ratio" if (code, reference) == pairs[0] else f"ratio {code} / {reference}"
+                # the current code against the revision keeps the key it had before variants
+                name = "ratio" if code == "current" else f"ratio {code} / {reference}"
                 summary[f"{name}{label}"] = ratios
                 per_cpu = ratios.get("agent_steps_per_cpu_s")
                 print(
