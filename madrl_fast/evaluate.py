@@ -82,6 +82,19 @@ def evaluate_policy(
     return summarize(returns.reshape(-1)[:episodes])
 
 
+def evaluate_baselines(env: Any, episodes: int, seed: int) -> dict[str, Any]:
+    """``{"heuristic", "random"}``: the task's heuristic (None where it has none) and a uniformly
+    random policy on ``episodes`` seeded episodes, as ``evaluate_all`` plays them."""
+    try:
+        heuristic = evaluate_policy(env, make_heuristic(env, seed=seed), episodes, seed)
+    except NoHeuristicError:
+        heuristic = None
+    return {
+        "heuristic": heuristic,
+        "random": evaluate_policy(env, RandomPolicy(env, seed=seed), episodes, seed),
+    }
+
+
 def evaluate_all(
     env: Any,
     make_actor: Callable[[], BatchPolicy],
@@ -99,11 +112,7 @@ def evaluate_all(
     with torch.random.fork_rng(devices=[]):
         torch.manual_seed(seed % 2**63)
         results["policy"] = evaluate_policy(env, make_actor(), episodes, seed)
-    try:
-        results["heuristic"] = evaluate_policy(env, make_heuristic(env, seed=seed), episodes, seed)
-    except NoHeuristicError:
-        results["heuristic"] = None
-    results["random"] = evaluate_policy(env, RandomPolicy(env, seed=seed), episodes, seed)
+    results.update(evaluate_baselines(env, episodes, seed))
     out = {k: results["policy"][k] for k in ("mean_return", "stderr", "episodes", "returns")}
     out["normalised_return"] = results["policy"]["mean_return"] - results["random"]["mean_return"]
     out.update(results)

@@ -18,9 +18,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_policy
-from madrl_fast.heuristics import NoHeuristicError, RandomPolicy
-from madrl_fast.heuristics import make_policy as make_heuristic
+from madrl_fast.evaluate import MAX_EVAL_ENVS, evaluate_baselines
 from madrl_fast.runner.files import write_json
 from madrl_fast.runner.loop import read_run_configs
 
@@ -41,11 +39,8 @@ def refresh(directory: str | Path) -> dict[str, Any]:
         raise ValueError(f"{path}: expected an integer 'seed' and a positive 'episodes'")
     run, _ = read_run_configs(directory)
     with run.make_env(min(episodes, MAX_EVAL_ENVS)) as env:
-        try:
-            heuristic = evaluate_policy(env, make_heuristic(env, seed=seed), episodes, seed)
-        except NoHeuristicError:
-            heuristic = None
-        random = evaluate_policy(env, RandomPolicy(env, seed=seed), episodes, seed)
+        replayed = evaluate_baselines(env, episodes, seed)
+    heuristic, random = replayed["heuristic"], replayed["random"]
     old = {name: (result.get(name) or {}).get("mean_return") for name in ("heuristic", "random")}
     result["heuristic"], result["random"] = heuristic, random
     result["normalised_return"] = result["mean_return"] - random["mean_return"]
