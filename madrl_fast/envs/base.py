@@ -101,6 +101,12 @@ def check_float(name: str, value: Any, low: float = -np.inf, high: float = np.in
         raise ValueError(f"{name} must be finite and in [{low}, {high}], got {value}")
 
 
+# The unsigned dtype of each integer width, and the bare reduction (ndarray.max() adds a Python
+# wrapper): both on every step's action check.
+_UNSIGNED = {size: np.dtype(f"u{size}") for size in (1, 2, 4, 8)}
+_max = np.maximum.reduce
+
+
 def native_order(array: np.ndarray) -> np.ndarray:
     """``array`` in the machine's byte order (a big-endian ``'>i4'`` array is converted), so that
     views and comparisons read its values."""
@@ -375,6 +381,9 @@ class VecEnv:
         self._out, self._out_buffers = _native.pointer_struct(ctype, fields)
         self._final_obs, self._rewards = fields["final_obs"], fields["rewards"]
         self._terminated, self._truncated = fields["terminated"], fields["truncated"]
+        # The bool views step() returns, made once (the hot path): the kernel writes 0/1 bytes.
+        self._terminated_bool = self._terminated.view(bool)
+        self._truncated_bool = self._truncated.view(bool)
         self._counters = {key: fields[name] for name, key in step_counters.items()}
         self._episode = {
             "return": fields["episode_return"],
@@ -386,7 +395,7 @@ class VecEnv:
 
     def _step_result(self) -> tuple:
         """``(obs, rewards, terminated, truncated, info)``: views of what the kernel just wrote."""
-        term, trunc = self._terminated.view(bool), self._truncated.view(bool)
+        term, trunc = self._terminated_bool, self._truncated_bool
         np.logical_or(term, trunc, out=self._done)
         info = {
             "final_obs": self._final_obs,
@@ -423,7 +432,7 @@ class VecEnv:
             raise TypeError(f"{name} must be an integer array, got dtype {actions.dtype}")
         actions = native_order(actions)  # the unsigned view below reads native bytes
         # One pass: viewed as unsigned, negative values become huge and fail the same test.
-        if actions.size and actions.view(f"u{actions.dtype.itemsize}").max() >= n:
+        if actions.size and _max(actions.view(_UNSIGNED[actions.dtype.itemsize]), None) >= n:
             raise ValueError(
                 f"{name} must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
             )

@@ -68,7 +68,7 @@ class SB3VecEnv(SB3BaseVecEnv):
         obs, rewards, terminated, truncated, info = self.vec_env.step(layout.actions(actions))
         ended = info["_final_obs"]
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
-        if ended.any():
+        if np.count_nonzero(ended):  # cheaper than ended.any() on a small array
             final, episode = info["final_obs"], info["episode"]
             seconds = round(time.time() - self._start, 6)
             a = layout.n_agents

@@ -72,7 +72,7 @@ class SlotLayout:
 
     def per_slot(self, per_env: np.ndarray) -> np.ndarray:
         """A per-env array repeated for each agent of the env."""
-        return np.repeat(per_env, self.n_agents)
+        return per_env.repeat(self.n_agents)
 
 
 class GymnasiumVectorView(gym.vector.VectorEnv):
@@ -109,7 +109,7 @@ class GymnasiumVectorView(gym.vector.VectorEnv):
         obs, rewards, terminated, truncated, info = self.vec_env.step(layout.actions(actions))
         infos: dict[str, Any] = {}
         ended = info["_final_obs"]
-        if ended.any():
+        if np.count_nonzero(ended):
             mask = layout.per_slot(ended)
             final = info["final_obs"].reshape(layout.obs_shape)
             infos["final_obs"] = final.copy() if self.copy else final
