@@ -56,7 +56,7 @@ extern "C" {
 #endif
 
 // BEGIN_CDEF
-#define MADRL_ABI_VERSION 5
+#define MADRL_ABI_VERSION 6
 
 #define MADRL_OK 0
 #define MADRL_ERR_ARG 1
@@ -67,6 +67,12 @@ extern "C" {
 
 int32_t madrl_abi_version(void);
 const char* madrl_last_error(void);
+
+/* Checks that each of the `count` int64 values of `src` lies in [0, n_actions), then stores them
+ * narrowed into `dst` (int32); on MADRL_ERR_ARG (a value out of range) `dst` is untouched.  The
+ * discrete step path's action check in one call: int64 is what numpy and torch hand over. */
+int32_t madrl_discrete_actions_from_i64(const int64_t* src, int64_t count, int32_t n_actions,
+                                        int32_t* dst);
 
 /* ---------------------------------------------------------------- Pursuit ------------------- */
 

@@ -362,6 +362,27 @@ def test_big_endian_actions_are_read_by_value() -> None:
         for bad in (np.full((2, 8), 2**56, ">i8"), np.full((2, 8), -1, ">i4")):
             with pytest.raises(ValueError, match="actions must be in \\[0, 4\\]"):
                 env.step(bad)
+
+
+def test_int64_actions_take_the_native_check_with_the_same_results() -> None:
+    # Native contiguous int64 goes through madrl_discrete_actions_from_i64; a strided int64 view
+    # and int32 go through numpy: the same steps, and the same refusals.
+    with mf.make("pursuit", num_envs=2) as env, mf.make("pursuit", num_envs=2) as twin:
+        env.reset(seed=0)
+        twin.reset(seed=0)
+        rng = np.random.default_rng(1)
+        for _ in range(20):
+            acts = rng.integers(0, 5, (2, 16))
+            fast, strided = np.ascontiguousarray(acts[:, ::2]), acts[:, ::2]
+            assert fast.dtype == np.int64 and not strided.flags.c_contiguous
+            np.testing.assert_array_equal(env.step(fast)[0], twin.step(strided)[0])
+        for value in (5, -1, 2**32 + 1, 2**63 - 1):
+            bad = np.zeros((2, 8), np.int64)
+            bad[1, 3] = value
+            before = env._actions.copy()
+            with pytest.raises(ValueError, match=f"got values in \\[{min(value, 0)}, "):
+                env.step(bad)
+            np.testing.assert_array_equal(env._actions, before)  # refused before any copy
         for dtype in (">f4", ">f8"):  # continuous: the value, in any byte order
             with mf.make("waterworld", num_envs=2) as ww, mf.make("waterworld", num_envs=2) as t:
                 ww.reset(seed=0)

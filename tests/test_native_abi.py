@@ -226,3 +226,25 @@ def test_get_state_refuses_each_null_array_by_name(handle: Handle) -> None:
         with pytest.raises(ValueError, match=rf"state->{field} must not be NULL"):
             handle.get_state(handle.state)
         setattr(handle.state, field, saved)
+
+
+def test_discrete_actions_from_i64_checks_then_narrows() -> None:
+    import numpy as np
+
+    src = np.array([0, 4, 2, 1], np.int64)
+    dst = np.full(4, -9, np.int32)
+    copy = lib.madrl_discrete_actions_from_i64
+    assert copy(ffi.from_buffer("int64_t[]", src), 4, 5, ffi.from_buffer("int32_t[]", dst)) == 0
+    assert dst.tolist() == [0, 4, 2, 1]
+    # Out of range below, above and beyond int32 (which a plain narrowing would wrap into range):
+    # refused, and dst is untouched.
+    for bad in (-1, 5, 2**32 + 1):
+        src[2] = bad
+        dst[:] = -9
+        status = copy(ffi.from_buffer("int64_t[]", src), 4, 5, ffi.from_buffer("int32_t[]", dst))
+        assert status == lib.MADRL_ERR_ARG
+        assert "out of range" in ffi.string(lib.madrl_last_error()).decode()
+        assert dst.tolist() == [-9] * 4
+    assert copy(ffi.NULL, 0, 5, ffi.NULL) == 0  # nothing to read or write
+    assert copy(ffi.NULL, 4, 5, ffi.from_buffer("int32_t[]", dst)) == lib.MADRL_ERR_ARG
+    assert copy(ffi.from_buffer("int64_t[]", src), -1, 5, ffi.NULL) == lib.MADRL_ERR_ARG

@@ -105,6 +105,13 @@ def check_float(name: str, value: Any, low: float = -np.inf, high: float = np.in
 # wrapper): both on every step's action check.
 _UNSIGNED = {size: np.dtype(f"u{size}") for size in (1, 2, 4, 8)}
 _max = np.maximum.reduce
+_NATIVE_INT64 = np.dtype(np.int64)  # the canonical descriptor: `is` also rules out '>i8'
+
+
+def _discrete_range_error(actions: np.ndarray, n: int, name: str) -> None:
+    raise ValueError(
+        f"{name} must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
+    )
 
 
 def native_order(array: np.ndarray) -> np.ndarray:
@@ -384,7 +391,6 @@ class VecEnv:
         # The bool views step() returns, made once (the hot path): the kernel writes 0/1 bytes.
         self._terminated_bool = self._terminated.view(bool)
         self._truncated_bool = self._truncated.view(bool)
-        self._counters = {key: fields[name] for name, key in step_counters.items()}
         self._episode = {
             "return": fields["episode_return"],
             "local_return": fields["episode_local_return"],
@@ -392,19 +398,20 @@ class VecEnv:
             "length": fields["episode_length"],
             **{key: fields[name] for name, key in episode_counters.items()},
         }
+        # step()'s info, copied (one call) at every step: each caller gets its own dict.
+        self._info = {
+            "final_obs": self._final_obs,
+            "_final_obs": self._done,
+            "episode": self._episode,
+            "_episode": self._done,
+            **{key: fields[name] for name, key in step_counters.items()},
+        }
 
     def _step_result(self) -> tuple:
         """``(obs, rewards, terminated, truncated, info)``: views of what the kernel just wrote."""
         term, trunc = self._terminated_bool, self._truncated_bool
         np.logical_or(term, trunc, out=self._done)
-        info = {
-            "final_obs": self._final_obs,
-            "_final_obs": self._done,
-            "episode": self._episode,
-            "_episode": self._done,
-            **self._counters,
-        }
-        return self._obs, self._rewards, term, trunc, info
+        return self._obs, self._rewards, term, trunc, self._info.copy()
 
     @staticmethod
     def _continuous_actions(actions: Any, out: np.ndarray, name: str = "actions") -> np.ndarray:
@@ -422,19 +429,30 @@ class VecEnv:
 
     @staticmethod
     def _discrete_actions(
-        actions: Any, out: np.ndarray, n: int, name: str = "actions"
+        actions: Any, out: np.ndarray, n: int, name: str = "actions", out_ptr: Any = None
     ) -> np.ndarray:
-        """Validates an integer batch shaped like ``out`` with values in [0, n); copies it in."""
+        """Validates an integer batch shaped like ``out`` with values in [0, n); copies it in.
+
+        ``out_ptr`` (the cdata of the int32 ``out``) enables the fast path: a C-contiguous native
+        int64 batch (what numpy and torch produce) is checked and narrowed in one native call,
+        since on a cache-cold step each numpy call costs microseconds."""
         actions = np.asarray(actions)
         if actions.shape != out.shape:
             raise ValueError(f"{name} must have shape {out.shape}, got {actions.shape}")
+        if out_ptr is not None and actions.dtype is _NATIVE_INT64 and actions.flags.c_contiguous:
+            from madrl_fast._native import ffi, lib
+
+            status = lib.madrl_discrete_actions_from_i64(
+                ffi.from_buffer("int64_t[]", actions), actions.size, n, out_ptr
+            )
+            if status == lib.MADRL_OK:
+                return out
+            _discrete_range_error(actions, n, name)  # raises (MADRL_ERR_ARG: out of range)
         if actions.dtype.kind not in "iu":
             raise TypeError(f"{name} must be an integer array, got dtype {actions.dtype}")
         actions = native_order(actions)  # the unsigned view below reads native bytes
         # One pass: viewed as unsigned, negative values become huge and fail the same test.
         if actions.size and _max(actions.view(_UNSIGNED[actions.dtype.itemsize]), None) >= n:
-            raise ValueError(
-                f"{name} must be in [0, {n - 1}], got values in [{actions.min()}, {actions.max()}]"
-            )
+            _discrete_range_error(actions, n, name)
         np.copyto(out, actions, casting="unsafe")
         return out

@@ -364,13 +364,17 @@ class PursuitEnv(NativeVecEnv):
 
     def _step_checked(self, actions: Any, evader_actions: Any) -> tuple:
         self._check_open()
-        self._discrete_actions(actions, self._actions, NUM_ACTIONS)
+        self._discrete_actions(actions, self._actions, NUM_ACTIONS, out_ptr=self._actions_ptr)
         evader_ptr = ffi.NULL
         if self.config.external_evaders:
             if evader_actions is None:
                 raise ValueError("evader_actions is required when external_evaders is set")
             self._discrete_actions(
-                evader_actions, self._evader_actions, NUM_ACTIONS, "evader_actions"
+                evader_actions,
+                self._evader_actions,
+                NUM_ACTIONS,
+                "evader_actions",
+                out_ptr=self._evader_ptr,
             )
             evader_ptr = self._evader_ptr
         elif evader_actions is not None:

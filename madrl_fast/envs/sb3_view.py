@@ -84,7 +84,7 @@ class SB3VecEnv(SB3BaseVecEnv):
                     }
         return (
             layout.obs(obs, copy=True),
-            rewards.reshape(-1).copy(),
+            rewards.flatten(),  # a copy
             layout.per_slot(ended),
             infos,
         )

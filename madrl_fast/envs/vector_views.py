@@ -55,7 +55,6 @@ class SlotLayout:
         self.n_slots = self.n_envs * self.n_agents
         self.obs_shape = (self.n_slots, *vec_env.single_observation_space.shape)
         self.action_shape = (self.n_envs, self.n_agents, *vec_env.single_action_space.shape)
-        self.action_size = int(np.prod(self.action_shape))
 
     def obs(self, obs: np.ndarray, copy: bool) -> np.ndarray:
         flat = obs.reshape(self.obs_shape)
@@ -63,12 +62,13 @@ class SlotLayout:
 
     def actions(self, actions: Any) -> np.ndarray:
         actions = np.asarray(actions)
-        if actions.size != self.action_size:
+        try:  # reshape checks the size itself (one call less on the hot path)
+            return actions.reshape(self.action_shape)
+        except ValueError:
             raise ValueError(
                 f"actions must hold one action per slot: shape "
                 f"{(self.n_slots, *self.action_shape[2:])}, got {actions.shape}"
-            )
-        return actions.reshape(self.action_shape)
+            ) from None
 
     def per_slot(self, per_env: np.ndarray) -> np.ndarray:
         """A per-env array repeated for each agent of the env."""
