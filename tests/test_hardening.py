@@ -362,11 +362,17 @@ def test_big_endian_actions_are_read_by_value() -> None:
         for bad in (np.full((2, 8), 2**56, ">i8"), np.full((2, 8), -1, ">i4")):
             with pytest.raises(ValueError, match="actions must be in \\[0, 4\\]"):
                 env.step(bad)
+        for dtype in (">f4", ">f8"):  # continuous: the value, in any byte order
+            with mf.make("waterworld", num_envs=2) as ww, mf.make("waterworld", num_envs=2) as t:
+                ww.reset(seed=0)
+                t.reset(seed=0)
+                a = np.random.default_rng(1).uniform(-1, 1, (2, 8, 2))
+                np.testing.assert_array_equal(ww.step(a.astype(dtype))[1], t.step(a)[1])
 
 
 def test_int64_actions_take_the_native_check_with_the_same_results() -> None:
     # Native contiguous int64 goes through madrl_discrete_actions_from_i64; a strided int64 view
-    # and int32 go through numpy: the same steps, and the same refusals.
+    # goes through numpy: the same steps, and the same refusals.
     with mf.make("pursuit", num_envs=2) as env, mf.make("pursuit", num_envs=2) as twin:
         env.reset(seed=0)
         twin.reset(seed=0)
@@ -383,12 +389,6 @@ def test_int64_actions_take_the_native_check_with_the_same_results() -> None:
             with pytest.raises(ValueError, match=f"got values in \\[{min(value, 0)}, "):
                 env.step(bad)
             np.testing.assert_array_equal(env._actions, before)  # refused before any copy
-        for dtype in (">f4", ">f8"):  # continuous: the value, in any byte order
-            with mf.make("waterworld", num_envs=2) as ww, mf.make("waterworld", num_envs=2) as t:
-                ww.reset(seed=0)
-                t.reset(seed=0)
-                a = np.random.default_rng(1).uniform(-1, 1, (2, 8, 2))
-                np.testing.assert_array_equal(ww.step(a.astype(dtype))[1], t.step(a)[1])
 
 
 @pytest.mark.parametrize(

@@ -440,14 +440,16 @@ class VecEnv:
         if actions.shape != out.shape:
             raise ValueError(f"{name} must have shape {out.shape}, got {actions.shape}")
         if out_ptr is not None and actions.dtype is _NATIVE_INT64 and actions.flags.c_contiguous:
-            from madrl_fast._native import ffi, lib
+            from madrl_fast._native import check, ffi, lib
 
             status = lib.madrl_discrete_actions_from_i64(
                 ffi.from_buffer("int64_t[]", actions), actions.size, n, out_ptr
             )
             if status == lib.MADRL_OK:
                 return out
-            _discrete_range_error(actions, n, name)  # raises (MADRL_ERR_ARG: out of range)
+            if status == lib.MADRL_ERR_ARG:  # the only argument it can refuse here: a value
+                _discrete_range_error(actions, n, name)
+            check(status)
         if actions.dtype.kind not in "iu":
             raise TypeError(f"{name} must be an integer array, got dtype {actions.dtype}")
         actions = native_order(actions)  # the unsigned view below reads native bytes
