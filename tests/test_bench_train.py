@@ -188,3 +188,42 @@ def test_a_git_revision_is_checked_out_and_removed(tmp_path):
     finally:
         bench_train.remove_worktree(worktree)
     assert not worktree.exists()
+
+
+def test_the_ceiling_measures_sampling_and_the_update_floor(capsys):
+    argv = [*TINY_PURSUIT, "--iterations", "0", "--ceiling", "--ceiling-seconds", "0.01"]
+    results = bench_train.main([*argv, "--set", "batch_size=64", "--set", "hidden=(8,)"])
+    assert results["runs"] == {}  # --iterations 0: the ceiling only
+    c = results["ceiling"]["2 envs"]
+    assert c["num_envs"] == 2 and c["agents"] == 2
+    rates = [c[k] for k in c if k.endswith("_per_s")]
+    assert len(rates) == 4 and all(np.isfinite(r) and r > 0 for r in rates)
+    # both together are slower than either alone, and the update floor slows the loop further
+    both = c["sampling_ceiling_agent_steps_per_s"]
+    assert both < min(c["forward_and_draw_agent_steps_per_s"], c["env_step_agent_steps_per_s"])
+    assert c["loop_ceiling_agent_steps_per_s"] < both
+    update = c["update"]
+    assert update["batch_agent_steps"] == 64 and update["fvp"] == "autograd"
+    assert set(update["fvp_s"]) == {"autograd", "gauss_newton"}
+    assert update["cg_floor_s"] == pytest.approx(10 * update["fvp_s"]["autograd"])
+    out = capsys.readouterr().out
+    assert "conjugate gradient floor (10 autograd products)" in out
+
+
+def test_the_ceiling_skips_what_it_cannot_floor_and_refuses_off_policy_learners():
+    argv = [*TINY_PURSUIT, "--iterations", "0", "--ceiling", "--ceiling-seconds", "0.01"]
+    results = bench_train.main(
+        [*argv, "--set", "scheme='concurrent'", "--set", "batch_size=16", "--set", "hidden=(8,)"]
+    )
+    c = results["ceiling"]["2 envs"]
+    assert "concurrent" in c["update"]["skipped"] and "loop_ceiling_agent_steps_per_s" not in c
+    with pytest.raises(SystemExit):
+        bench_train.parse_args(["--algo", "dqn", "--ceiling"])
+    with pytest.raises(SystemExit):
+        bench_train.parse_args(["--iterations", "0"])  # only with --ceiling
+    with pytest.raises(SystemExit):
+        bench_train.parse_args(["--ceiling", "--ceiling-seconds", "0"])
+    assert bench_train._strip(["--ceiling", "--ceiling-seconds", "2", "--seed", "1"]) == [
+        "--seed",
+        "1",
+    ]

@@ -115,7 +115,10 @@ def build_parser() -> argparse.ArgumentParser:
         "runs in BLAS, and a thread count other than a run's gives other bits)",
     )
     parser.add_argument(
-        "--iterations", type=_positive(int), default=5, help="measured iterations (default 5)"
+        "--iterations",
+        type=int,
+        default=5,
+        help="measured iterations (default 5; 0 with --ceiling: the ceiling only)",
     )
     parser.add_argument(
         "--warmup", type=int, default=1, help="unmeasured iterations first (default 1)"
@@ -161,6 +164,20 @@ def build_parser() -> argparse.ArgumentParser:
         "top of --set, in the same rounds (repeatable: one variant each), e.g. --variant "
         "fvp=gauss_newton --variant fvp=gauss_newton torch_threads=2",
     )
+    parser.add_argument(
+        "--ceiling",
+        action="store_true",
+        help="also measure, on the current code, what sampling and the PS-TRPO update cost "
+        "with only their unavoidable arithmetic (madrl_fast.bench.ceiling); --iterations 0 "
+        "measures only that",
+    )
+    parser.add_argument(
+        "--ceiling-seconds",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="least timed seconds of each --ceiling measurement (default 1)",
+    )
     parser.add_argument("--json", default=None, metavar="PATH", help="write the results here")
     parser.add_argument(
         "--one", action="store_true", help=argparse.SUPPRESS
@@ -172,6 +189,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     args = build_parser().parse_args(argv)
     if args.warmup < 0:
         build_parser().error(f"--warmup must be >= 0, got {args.warmup}")
+    if args.iterations < (0 if args.ceiling else 1):
+        build_parser().error(
+            f"--iterations must be >= 1 (0 only with --ceiling), got {args.iterations}"
+        )
+    if not args.ceiling_seconds > 0:
+        build_parser().error(f"--ceiling-seconds must be > 0, got {args.ceiling_seconds}")
+    if args.ceiling and args.algo not in ("trpo", "a3c"):
+        build_parser().error(f"--ceiling is for --algo trpo or a3c, got --algo {args.algo}")
     if args.torch_threads < 0:
         build_parser().error(f"--torch-threads must be >= 0, got {args.torch_threads}")
     if args.workers is None:
@@ -411,8 +436,10 @@ def _strip(argv: list[str]) -> list[str]:
     while i < len(argv):
         word = argv[i]
         i += 1
-        if word in ("--baseline-rev", "--rounds", "--json", "--blas-threads"):
+        if word in ("--baseline-rev", "--rounds", "--json", "--blas-threads", "--ceiling-seconds"):
             i += 1  # and its value
+        elif word == "--ceiling":  # measured once, by the driver
+            pass
         elif word in ("--workers", "--num-envs", "--variant"):
             while i < len(argv) and not argv[i].startswith("--"):
                 i += 1  # and all its values
@@ -507,15 +534,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     tmp = Path(tempfile.mkdtemp(prefix="bench-train-rev-"))
     fresh = args.baseline_rev is not None or args.blas_threads is not None or args.variants
     codes = ["current"]  # the current code, its variants, the revision
+    roots: dict[str, tuple[Path, list[str]]] = {}
+    if args.iterations == 0:  # --ceiling alone: no loop measurements
+        variants = []
     try:
-        if args.baseline_rev is not None:
+        if variants and args.baseline_rev is not None:
             worktree = prepare_worktree(args.baseline_rev, tmp)
         inner = _strip(argv)
-        roots: dict[str, tuple[Path, list[str]]] = {"current": (_repo_root(), [])}
-        for variant in args.variants:
-            label, flags = variant_flags(variant)
-            roots[f"current {label}"] = (_repo_root(), flags)
-            codes.append(f"current {label}")
+        if variants:
+            roots["current"] = (_repo_root(), [])
+            for variant in args.variants:
+                label, flags = variant_flags(variant)
+                roots[f"current {label}"] = (_repo_root(), flags)
+                codes.append(f"current {label}")
         if worktree is not None:
             roots[args.baseline_rev] = (worktree, [])
         for round_number in range(args.rounds):
@@ -560,6 +591,17 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                     + ("" if per_cpu is None else f", whole loop per CPU second {per_cpu:.2f}x")
                 )
     results.update(runs=runs, best=summary)
+    if args.ceiling:
+        from madrl_fast.bench.ceiling import format_ceiling, measure_ceiling
+
+        print()
+        results["ceiling"] = {}
+        for num_envs in args.num_envs or [None]:
+            label = _label(None, num_envs)
+            results["ceiling"][label.strip() or "default"] = found = measure_ceiling(
+                args, num_envs, args.ceiling_seconds
+            )
+            print("\n".join(format_ceiling(label, found)), flush=True)
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=2, default=str))
         print(f"written {args.json}")
