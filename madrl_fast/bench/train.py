@@ -38,6 +38,10 @@ ratio to the current code and to ``--baseline-rev``'s::
 ``--blas-threads N`` runs every measurement in a fresh subprocess with numpy's BLAS limited to
 N threads (the linear baseline's fit is BLAS work).
 
+``--ceiling`` also measures, on the current code, what sampling and the PS-TRPO update would
+cost with only their unavoidable arithmetic (:mod:`madrl_fast.bench.ceiling`); with
+``--iterations 0`` it measures only that.
+
 Learner flags go through ``--set KEY=VALUE`` (any field of the learner's config, e.g.
 ``--set cg_subsample=0.2``), run flags through their own names.  A busy machine (other jobs on
 its cores) moves these numbers a lot: compare only within one run.
