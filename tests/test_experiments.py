@@ -110,7 +110,8 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
         sessions = json.loads((Path(seed["run_dir"]) / grid.SESSIONS_FILE).read_text())
         assert len(sessions) == 1 and 0 < sessions[0]["cpu_s"] and 0 < sessions[0]["wall_s"]
         assert 0 < seed["cpu_share"] == pytest.approx(sessions[0]["cpu_s"] / sessions[0]["wall_s"])
-    assert md.count(" %)") == 2
+        assert seed["budget_clock"] == "cpu"  # the grid's cells count CPU time
+    assert md.count(" %)") == 2 and "wall-clock budget)" not in md.split("Global return")[0]
 
     # A second call finds both cells finished and starts nothing.
     cli.main(argv)
@@ -274,3 +275,13 @@ def test_refresh_baselines_needs_a_finished_run(tmp_path):
 
     with pytest.raises(FileNotFoundError, match="no eval.json"):
         baselines.refresh(tmp_path)
+
+
+def test_a_wall_clock_budget_is_marked_beside_its_cpu_share():
+    assert report._share_note({"cpu_share": 0.64, "budget_clock": "cpu"}) == " (CPU 64 %)"
+    wall = {"cpu_share": 0.73, "budget_clock": "wall"}
+    assert report._share_note(wall) == " (CPU 73 %, wall-clock budget)"
+    assert report._share_note({"cpu_share": None, "budget_clock": "wall"}) == (
+        " (wall-clock budget)"
+    )
+    assert report._share_note({"cpu_share": None, "budget_clock": "cpu"}) == ""

@@ -97,14 +97,14 @@ def status(out: Path, cell: Cell) -> CellStatus:
 
         counters = read_checkpoint(directory / "checkpoint.pt")["runner"]
         used = counters["wall_time_s"]
-        if _budget_clock(directory) == "cpu":
+        if budget_clock(directory) == "cpu":
             used = counters.get("cpu_time_s", used)
         left = max(0.0, cell.budget_minutes - used / 60.0)
         return CellStatus(cell, directory, "resume", left, int(counters["iteration"]))
     return CellStatus(cell, directory, "new", cell.budget_minutes)
 
 
-def _budget_clock(directory: Path) -> str:
+def budget_clock(directory: Path) -> str:
     """The clock the cell's run counts its budget on (its config.json; "wall" before the
     grids used CPU time)."""
     try:

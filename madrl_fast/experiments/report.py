@@ -21,7 +21,7 @@ from madrl_fast.experiments.definitions import (
     TASK_NAMES,
     Experiment,
 )
-from madrl_fast.experiments.grid import cpu_share, run_dir
+from madrl_fast.experiments.grid import budget_clock, cpu_share, run_dir
 from madrl_fast.runner.files import atomic_write_bytes, write_json
 
 
@@ -44,12 +44,21 @@ def cell_result(out: Path, cell: Any) -> dict[str, Any] | None:
         "agent_steps": ev.get("agent_steps"),
         "stop_reason": ev.get("stop_reason"),
         "cpu_share": cpu_share(run_dir(out, cell)),
+        "budget_clock": budget_clock(run_dir(out, cell)),
     }
     for name in ("policy", "heuristic", "random"):
         r = ev.get(name)
         digest[name] = None if r is None else {k: r[k] for k in ("mean_return", "stderr")}
         digest[f"{name}_returns"] = None if r is None else r["returns"]
     return digest
+
+
+def _share_note(seed: dict[str, Any]) -> str:
+    """`` (CPU 64 %)`` after a seed's mean, and whether its budget was wall-clock time."""
+    wall = seed.get("budget_clock", "cpu") == "wall"
+    if not seed.get("cpu_share"):
+        return " (wall-clock budget)" if wall else ""
+    return f" (CPU {100 * seed['cpu_share']:.0f} %" + (", wall-clock budget)" if wall else ")")
 
 
 def paper_number(experiment: str, labels: dict[str, str]) -> str | None:
@@ -201,9 +210,7 @@ def markdown(data: dict[str, Any]) -> str:
     for g in groups:
         labels = [TASK_NAMES.get(v, v) for v in g["labels"].values()]
         seeds = ", ".join(
-            f"{s['seed']}: {s['policy']['mean_return']:.2f}"
-            + (f" (CPU {100 * s['cpu_share']:.0f} %)" if s.get("cpu_share") else "")
-            for s in g["seeds"]
+            f"{s['seed']}: {s['policy']['mean_return']:.2f}" + _share_note(s) for s in g["seeds"]
         )
         if g["unfinished_seeds"]:
             seeds += (", " if seeds else "") + f"unfinished {g['unfinished_seeds']}"
@@ -237,8 +244,10 @@ def markdown(data: dict[str, Any]) -> str:
         "",
         "Global return, mean over every evaluation episode of every finished seed ± standard "
         "error; heuristic and random on the same episodes. CPU: a seed's CPU time over its wall "
-        "time where the grid recorded it (100 % is one busy core; less means the cell shared its "
-        "core with other jobs and trained less than its budget says).",
+        "time where the grid recorded it (100 % is one busy core). Budgets count CPU time, so a "
+        'lower share only means the seed took longer; a seed marked "wall-clock budget" (cells '
+        "started before the grid counted CPU time) trained less than its budget says when its "
+        "share is below 100 %.",
     ]
     if data.get("command"):
         lines += ["", f"Command: `{data['command']}` (each cell's budget as shown)."]
