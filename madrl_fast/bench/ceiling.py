@@ -25,25 +25,20 @@ from __future__ import annotations
 
 import dataclasses
 import tempfile
-import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from madrl_fast.bench.measure import timed_calls
+
 FVP_KINDS = ("autograd", "gauss_newton")
 
 
-def _seconds_per_call(call: Callable[[], Any], min_seconds: float, min_calls: int = 3) -> float:
-    """The mean wall seconds of ``call`` over at least ``min_calls`` calls and ``min_seconds``,
-    after one untimed call."""
-    call()
-    calls, start = 0, time.perf_counter()
-    while True:
-        call()
-        calls += 1
-        elapsed = time.perf_counter() - start
-        if calls >= min_calls and elapsed >= min_seconds:
-            return elapsed / calls
+def _seconds_per_call(call: Callable[[], Any], min_seconds: float) -> float:
+    """The mean wall seconds of ``call`` over at least 3 calls and ``min_seconds``, after one
+    untimed call."""
+    calls, elapsed = timed_calls(call, min_seconds, warmup=1, min_calls=3)
+    return elapsed / calls
 
 
 def measure_ceiling(
@@ -53,7 +48,7 @@ def measure_ceiling(
     ``num_envs`` envs (None: the run's default); every rate in agent-steps/s."""
     import torch
 
-    from madrl_fast.runner import RunConfig
+    from madrl_fast.bench.train import run_config
     from madrl_fast.runner.loop import default_learner_config, prepare
 
     if args.algo not in ("trpo", "a3c"):
@@ -66,18 +61,7 @@ def measure_ceiling(
     )
     threads = torch.get_num_threads()  # prepare() sets the run's; Session.run() would restore
     with tempfile.TemporaryDirectory(prefix="bench-ceiling-") as tmp:
-        run = RunConfig(
-            algo=args.algo,
-            env=args.env,
-            preset=args.preset,
-            env_options=dict(args.env_option),
-            num_threads=args.num_threads,
-            torch_threads=args.torch_threads,
-            seed=args.seed,
-            progress="off",
-            run_dir=str(Path(tmp) / "run"),
-            **({} if num_envs is None else {"num_envs": num_envs}),
-        )
+        run = run_config(args, Path(tmp) / "run", num_envs)
         session = prepare(run, learner_config)
         env, learner = session.env, session.learner
         try:

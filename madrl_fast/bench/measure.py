@@ -12,7 +12,7 @@ import itertools
 import os
 import resource
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import gymnasium as gym
@@ -74,6 +74,22 @@ def stepping(
         actions = itertools.cycle(action_pool(env, np.random.default_rng(seed)))
         env.reset(seed=seed)
         yield env, actions
+
+
+def timed_calls(
+    call: Callable[[], Any], seconds: float, warmup: int, min_calls: int = 1
+) -> tuple[int, float]:
+    """Calls ``call()`` ``warmup`` times untimed, then until at least ``min_calls`` calls and
+    ``seconds`` have passed: (calls, elapsed seconds)."""
+    for _ in range(warmup):
+        call()
+    calls, t0 = 0, time.perf_counter()
+    while True:
+        call()
+        calls += 1
+        elapsed = time.perf_counter() - t0
+        if calls >= min_calls and elapsed >= seconds:
+            return calls, elapsed
 
 
 def step_for(

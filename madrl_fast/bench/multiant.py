@@ -30,24 +30,12 @@ import numpy as np
 
 import madrl_fast
 from madrl_fast import registry
+from madrl_fast.bench.measure import timed_calls
 from madrl_fast.envs.mujoco_gl import Batch, mujoco
 from madrl_fast.envs.multiant import FORWARD_STAGE, OBS_DIM, observation_tables
 
 OVERHEAD_TARGET = 0.20
 LOOP_RATIO_TARGET = 5.0
-
-
-def _timed(step, seconds: float, warmup: int) -> tuple[int, float]:
-    """Calls ``step()`` ``warmup`` times untimed, then for at least ``seconds``."""
-    for _ in range(warmup):
-        step()
-    steps, t0 = 0, time.perf_counter()
-    while True:
-        step()
-        steps += 1
-        elapsed = time.perf_counter() - t0
-        if elapsed >= seconds:
-            return steps, elapsed
 
 
 def _action_pool(num_envs: int, n_legs: int, seed: int, k: int = 16) -> list[np.ndarray]:
@@ -150,7 +138,7 @@ def _best_ms(steppers: dict, seconds: float, warmup: int, rounds: int) -> dict[s
     best = dict.fromkeys(steppers, float("inf"))
     for k in range(rounds):
         for name, step in steppers.items():
-            steps, elapsed = _timed(step, seconds / rounds, warmup if k == 0 else 1)
+            steps, elapsed = timed_calls(step, seconds / rounds, warmup if k == 0 else 1)
             best[name] = min(best[name], elapsed / steps * 1e3)
     return best
 

@@ -223,13 +223,32 @@ def _timer() -> Any:
     return timing.TIMER
 
 
+def run_config(args: argparse.Namespace, run_dir: Path, num_envs: int | None, **fields: Any) -> Any:
+    """The ``RunConfig`` of ``args`` (task, preset, env options, threads, seed) in ``run_dir``,
+    with ``num_envs`` envs (None: the run's default) and any other run ``fields``."""
+    from madrl_fast.runner import RunConfig
+
+    return RunConfig(
+        algo=args.algo,
+        env=args.env,
+        preset=args.preset,
+        env_options=dict(args.env_option),
+        num_threads=args.num_threads,
+        torch_threads=args.torch_threads,
+        seed=args.seed,
+        progress="off",
+        run_dir=str(run_dir),
+        **({} if num_envs is None else {"num_envs": num_envs}),
+        **fields,
+    )
+
+
 def measure(
     args: argparse.Namespace, workers: int | None = None, num_envs: int | None = None
 ) -> dict[str, Any]:
     """One training run of ``args`` (with PS-A3C's ``workers`` and ``num_envs`` envs); its
     rates over the measured iterations and breakdown."""
     from madrl_fast import train
-    from madrl_fast.runner import RunConfig
     from madrl_fast.runner.loop import default_learner_config
     from madrl_fast.runner.metrics import read_metrics
 
@@ -253,20 +272,7 @@ def measure(
 
         timer.iteration_done = iteration_done  # an instance attribute: any revision's timer
     with tempfile.TemporaryDirectory(prefix="bench-train-") as tmp:
-        run = RunConfig(
-            algo=args.algo,
-            env=args.env,
-            preset=args.preset,
-            env_options=dict(args.env_option),
-            num_threads=args.num_threads,
-            torch_threads=args.torch_threads,
-            seed=args.seed,
-            iterations=total,
-            eval_episodes=1,
-            progress="off",
-            run_dir=str(Path(tmp) / "run"),
-            **({} if num_envs is None else {"num_envs": num_envs}),
-        )
+        run = run_config(args, Path(tmp) / "run", num_envs, iterations=total, eval_episodes=1)
         if timer is not None:
             timer.enable()
         try:
