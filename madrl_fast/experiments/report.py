@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from madrl_fast.experiments import findings
 from madrl_fast.experiments.definitions import (
     PAPER_TABLE2,
     PAPER_TABLE4,
@@ -116,6 +117,7 @@ def collect(out: Path, exp: Experiment) -> dict[str, Any]:
         data["planner"] = planner_result(out)
     if exp.name == "fig6":
         data["points"] = fig6_points(out, exp)
+    data["findings"] = findings.check(data)
     return data
 
 
@@ -237,6 +239,7 @@ def markdown(data: dict[str, Any]) -> str:
             "team mean; the team sum (both pursuers' local returns) is twice it, "
             f"{planner['team_return']['mean']:.2f} for the planner.",
         ]
+    lines += findings.markdown(data.get("findings", []))
     if data["missing"]:
         lines += ["", "Not run:", ""]
         lines += [f"- {m}" for m in data["missing"]]
