@@ -72,6 +72,22 @@ def test_fig2_lists_what_the_scheme_refuses():
     assert all(("env_option", "obs_layout=image_xy") in c.options for c in cnn)
 
 
+def test_cells_picks_cells_by_key_in_the_order_given(tmp_path, capsys):
+    argv = ["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "curriculum,n_walkers-10"]
+    cli.main([*argv, "--seeds", "2"])
+    keys = [line.split()[-1] for line in capsys.readouterr().out.splitlines() if "seed" in line]
+    assert keys == [
+        "multiwalker/trpo-curriculum/b30-e50/seed0",
+        "multiwalker/trpo-curriculum/b30-e50/seed1",
+        "multiwalker/trpo-n_walkers-10/b30-e50/seed0",
+        "multiwalker/trpo-n_walkers-10/b30-e50/seed1",
+    ]
+    cli.main(["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "seed1,curriculum"])
+    keys = [line.split()[-1] for line in capsys.readouterr().out.splitlines() if "seed" in line]
+    assert len(keys) == 7 and all(k.endswith("seed1") for k in keys[:6])  # each cell once
+    assert keys[6] == "multiwalker/trpo-curriculum/b30-e50/seed0"
+
+
 def test_bad_arguments_are_refused(tmp_path, capsys):
     for argv, message in (
         (["table2", "--seeds", "0"], "--seeds"),
@@ -79,6 +95,7 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
         (["table2", "--budget-minutes", "-1"], "--budget-minutes"),
         (["table2", "--train-option", "nonsense"], "FLAG=VALUE"),
         (["table2", "--train-option", "no_such_flag=1", "--dry-run"], "no-such-flag"),
+        (["fig6", "--cells", "curriculum,n_walkers-12", "--dry-run"], "['n_walkers-12']"),
     ):
         with pytest.raises(SystemExit) as exc:
             cli.main([*argv, "--out", str(tmp_path)])

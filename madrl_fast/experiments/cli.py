@@ -84,6 +84,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="run only the cells of these learners (default: all)",
     )
     parser.add_argument(
+        "--cells",
+        type=lambda text: [t.strip() for t in text.split(",") if t.strip()],
+        default=None,
+        metavar="S1,S2",
+        help="run only the cells whose key (the run directory under OUT/runs, as --dry-run "
+        "lists them) contains one of these strings, those matching S1 first (default: all)",
+    )
+    parser.add_argument(
         "--dry-run", action="store_true", help="list the cells and the CPU time they need"
     )
     parser.add_argument(
@@ -124,6 +132,12 @@ def main(argv: list[str] | None = None) -> dict | None:
         if (args.tasks is None or c.env in args.tasks)
         and (args.algos is None or c.algo in args.algos)
     ]
+    if args.cells is not None:
+        unmatched = [p for p in args.cells if not any(p in c.key for c in todo)]
+        if unmatched:
+            parser.error(f"--cells: no cell of {args.name} to run matches {unmatched}")
+        todo = [c for p in args.cells for c in todo if p in c.key]
+        todo = list(dict.fromkeys(todo))  # a cell two strings match runs once, at the first
     extra = tuple(args.train_option)
     exp.command = " ".join(
         ["python -m madrl_fast.experiments", args.name, "--seeds", str(args.seeds)]
