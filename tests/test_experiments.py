@@ -163,7 +163,12 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
     ev = json.loads((directory / "eval.json").read_text())
     (directory / "eval.json").write_text(json.dumps({**ev, "stop_reason": "SIGTERM"}))
     assert grid.status(out, cell).state == "resume"
+    # ... and the report counts it as unfinished (its numbers are those of a partial run)
+    stopped = report.collect(out, exp)["groups"][0]
+    assert stopped["seeds"] == [] and stopped["unfinished_seeds"] == [0]
+    assert stopped["policy"] is None
     (directory / "eval.json").write_text(json.dumps(ev))
+    assert report.collect(out, exp)["groups"][0]["unfinished_seeds"] == []
     assert grid.seeds_on_disk(out) == 1
 
     # Other train options for the same OUT are refused, not mixed into its tables.

@@ -87,10 +87,16 @@ def release_lock(directory: Path) -> None:
     (directory / LOCK_FILE).unlink(missing_ok=True)
 
 
+def finished(directory: Path) -> bool:
+    """The run in ``directory`` is over: its ``eval.json`` exists and is not that of a run
+    stopped by a signal (which has budget left)."""
+    return (directory / "eval.json").exists() and not _stopped_by_signal(directory)
+
+
 def status(out: Path, cell: Cell) -> CellStatus:
     """Where ``cell`` stands in ``out`` (reads the checkpoint's counters for a resume)."""
     directory = run_dir(out, cell)
-    if (directory / "eval.json").exists() and not _stopped_by_signal(directory):
+    if finished(directory):
         return CellStatus(cell, directory, "done", 0.0)
     if (directory / "checkpoint.pt").exists():
         from madrl_fast.runner.loop import read_checkpoint

@@ -22,7 +22,7 @@ from madrl_fast.experiments.definitions import (
     TASK_NAMES,
     Experiment,
 )
-from madrl_fast.experiments.grid import budget_clock, cpu_share, run_dir
+from madrl_fast.experiments.grid import budget_clock, cpu_share, finished, run_dir
 from madrl_fast.runner.files import atomic_write_bytes, write_json
 
 
@@ -33,9 +33,10 @@ def _pooled(returns: list[float]) -> dict[str, Any]:
 
 
 def cell_result(out: Path, cell: Any) -> dict[str, Any] | None:
-    """The cell's ``eval.json`` digest, None when it has not finished."""
+    """The cell's ``eval.json`` digest, None when it has not finished (a run stopped by a
+    signal evaluates too, but is to be resumed)."""
     path = run_dir(out, cell) / "eval.json"
-    if not path.exists():
+    if not finished(path.parent):
         return None
     ev = json.loads(path.read_text())
     digest = {
