@@ -247,7 +247,8 @@ def test_fig6_points_for_fixed_counts_and_the_curriculum(tmp_path, monkeypatch, 
     data = cli.main(["fig6", "--out", str(out), *tiny])
     capsys.readouterr()
     points = {(p["method"], p["n_walkers"]): p for p in data["points"]}
-    assert set(points) == {("fixed n", 2), ("fixed n", 3), ("curriculum", 2), ("curriculum", 3)}
+    methods = ("fixed n", "curriculum", "curriculum, 5 trials a round")
+    assert set(points) == {(m, n) for m in methods for n in (2, 3)}
     assert points[("fixed n", 2)]["episodes"] == 2  # the run's own final evaluation
     assert points[("curriculum", 3)]["episodes"] == 50  # evaluated at every count
     curriculum_dir = [g for g in data["groups"] if g["labels"]["n_walkers"] == "2-10"]

@@ -140,6 +140,15 @@ def test_fig6_curriculum_at_ten_and_the_drop_from_two():
     assert [f["holds"] for f in result] == [False, False]
     assert "drop 2→10: curriculum 45.00 ± 1.41, fixed n 30.00 ± 1.41" in result[1]["detail"]
     assert [f["holds"] for f in findings.check(data([(2, 20)], [(2, 30), (10, 0)]))] == [None] * 2
+    # a variant curriculum gets its own two findings
+    both = data([(2, 20), (10, 10)], [(2, 30), (10, 0)])
+    both["points"] += [
+        {"method": "curriculum, 5 trials a round", "n_walkers": n, **stats(v)}
+        for n, v in ((2, 5), (10, -5))
+    ]
+    result = findings.check(both)
+    assert [f["holds"] for f in result] == [True, True, False, True]
+    assert "the policy of the curriculum, 5 trials a round at 10 walkers" in result[2]["claim"]
 
 
 def test_experiments_without_findings_and_the_markdown():

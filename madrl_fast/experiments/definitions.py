@@ -245,11 +245,13 @@ def table3(seeds: int, budget: float | None) -> Experiment:
 
 FIG6_WALKERS = (2, 4, 6, 8, 10)
 FIG6_CURRICULUM = "n_walkers=2:10"
+FIG6_FAST_TRIALS = 5
 
 
 def fig6(seeds: int, budget: float | None) -> Experiment:
-    """The scaling study: PS-TRPO trained at each fixed walker count against one curriculum
-    policy (lessons 2..10 walkers) evaluated at every count, each cell with the same budget."""
+    """The scaling study: PS-TRPO trained at each fixed walker count against a curriculum
+    policy (lessons 2..10 walkers) evaluated at every count, each cell with the same budget:
+    the paper's curriculum, and one whose shift rule runs more often."""
     cells = []
     for n in FIG6_WALKERS:
         options = (("env_option", f"n_walkers={n}"),)
@@ -258,6 +260,13 @@ def fig6(seeds: int, budget: float | None) -> Experiment:
     options = (("curriculum", FIG6_CURRICULUM),)
     labels = {"task": "multiwalker", "method": "PS-TRPO, curriculum", "n_walkers": "2-10"}
     cells += _cells("multiwalker", "trpo", seeds, budget, options, labels, tag="curriculum")
+    # The paper's 20 trials a round apply the shift rule once in a 30-minute budget (about 330
+    # iterations, 33 trials of 10), so its curriculum barely leaves the first lesson; this one
+    # applies it every FIG6_FAST_TRIALS trials, to see what a curriculum that moves does.
+    options += (("trials_per_round", FIG6_FAST_TRIALS),)
+    labels["method"] = f"PS-TRPO, curriculum, {FIG6_FAST_TRIALS} trials a round"
+    tag = f"curriculum-{FIG6_FAST_TRIALS}trials"
+    cells += _cells("multiwalker", "trpo", seeds, budget, options, labels, tag=tag)
     missing = [
         "multiwalker concurrent/centralized at fixed n: not in this grid (three times its CPU "
         "time); Fig. 2's grid has them at the default count"

@@ -204,21 +204,31 @@ def fig4(data: dict[str, Any]) -> list[Finding]:
 
 
 def fig6(data: dict[str, Any]) -> list[Finding]:
-    """The curriculum policy at 10 walkers beats the policy trained at 10, and its return falls
-    less from 2 to 10 walkers than the fixed-n policies' (each trained at its own n)."""
+    """For each curriculum (the paper's, and any variant): its policy at 10 walkers beats the
+    policy trained at 10, and its return falls less from 2 to 10 walkers than the fixed-n
+    policies' (each trained at its own n)."""
     points = {(p["method"], p["n_walkers"]): _Value(p["mean"], p["stderr"] or 0.0)
               for p in data.get("points", [])}  # fmt: skip
+    methods = list(dict.fromkeys(m for m, _ in points if m.startswith("curriculum")))
+    out = []
+    for method in methods or ["curriculum"]:
+        out += _fig6_curriculum(points, method)
+    return out
+
+
+def _fig6_curriculum(points: dict[tuple[str, int], _Value], method: str) -> list[Finding]:
     lo, hi = 2, 10
-    need = [(m, n) for m in ("curriculum", "fixed n") for n in (lo, hi)]
+    need = [(m, n) for m in (method, "fixed n") for n in (lo, hi)]
     missing = [f"{m} at {n} walkers" for m, n in need if (m, n) not in points]
+    who = "the curriculum policy" if method == "curriculum" else f"the policy of the {method}"
     claims = (
-        f"Multi-Walker: the curriculum policy at {hi} walkers beats the policy trained at {hi}",
-        f"Multi-Walker: the curriculum policy's return falls less from {lo} to {hi} walkers "
-        "than the fixed-n policies'",
+        f"Multi-Walker: {who} at {hi} walkers beats the policy trained at {hi}",
+        f"Multi-Walker: {who} loses less return from {lo} to {hi} walkers than the fixed-n "
+        "policies",
     )
     if missing:
         return [Finding(c, None, _unfinished(missing)) for c in claims]
-    cur_hi, fix_hi = points[("curriculum", hi)], points[("fixed n", hi)]
+    cur_hi, fix_hi = points[(method, hi)], points[("fixed n", hi)]
     first = Finding(
         claims[0], cur_hi.mean > fix_hi.mean,
         f"curriculum {cur_hi.text()} vs fixed {fix_hi.text()}: {_margin(cur_hi, fix_hi)}",
@@ -226,12 +236,12 @@ def fig6(data: dict[str, Any]) -> list[Finding]:
     drops = {
         m: _Value(points[(m, lo)].mean - points[(m, hi)].mean,
                   math.hypot(points[(m, lo)].stderr, points[(m, hi)].stderr))
-        for m in ("curriculum", "fixed n")
+        for m in (method, "fixed n")
     }  # fmt: skip
     second = Finding(
-        claims[1], drops["curriculum"].mean < drops["fixed n"].mean,
-        f"drop {lo}→{hi}: curriculum {drops['curriculum'].text()}, fixed n "
-        f"{drops['fixed n'].text()}: {_margin(drops['curriculum'], drops['fixed n'])}",
+        claims[1], drops[method].mean < drops["fixed n"].mean,
+        f"drop {lo}→{hi}: curriculum {drops[method].text()}, fixed n "
+        f"{drops['fixed n'].text()}: {_margin(drops[method], drops['fixed n'])}",
     )  # fmt: skip
     return [first, second]
 

@@ -136,7 +136,7 @@ def fig6(out: Path, exp: Experiment, data: dict[str, Any], path: Path) -> None:
             yerr=[p["stderr"] or 0.0 for p in pts],
             marker="o",
             capsize=3,
-            label="PS-TRPO, one policy per n" if method == "fixed n" else "PS-TRPO, curriculum",
+            label="PS-TRPO, one policy per n" if method == "fixed n" else f"PS-TRPO, {method}",
         )
     ax.set_xlabel("number of walkers")
     ax.set_ylabel("mean global return")

@@ -141,8 +141,9 @@ def curriculum_eval(run_dir: Path, n_walkers: int, episodes: int) -> dict[str, A
 
 
 def fig6_points(out: Path, exp: Experiment) -> list[dict[str, Any]]:
-    """One point per (method, walker count): the fixed-n runs' own evaluations, and each
-    finished curriculum run evaluated at every count (pooled over seeds)."""
+    """One point per (method, walker count): the fixed-n runs' own evaluations ("fixed n"), and
+    each finished curriculum run evaluated at every count (pooled over seeds; the method is
+    the cell's label without "PS-TRPO, ")."""
     from madrl_fast.experiments.definitions import FIG6_WALKERS
 
     points = []
@@ -155,9 +156,10 @@ def fig6_points(out: Path, exp: Experiment) -> list[dict[str, Any]]:
         if labels["n_walkers"] != "2-10":
             fixed.setdefault(int(labels["n_walkers"]), []).extend(result["policy_returns"])
             continue
+        method = labels["method"].removeprefix("PS-TRPO, ")  # "curriculum", or a variant
         for n in FIG6_WALKERS:
             ev = curriculum_eval(Path(result["run_dir"]), n, cell.eval_episodes)
-            points.append({"method": "curriculum", "n_walkers": n, "seed": cell.seed,
+            points.append({"method": method, "n_walkers": n, "seed": cell.seed,
                            "returns": ev["policy"]["returns"]})  # fmt: skip
     pooled: dict[tuple[str, int], list[float]] = {}
     for p in points:
