@@ -73,7 +73,7 @@ def test_fig2_lists_what_the_scheme_refuses():
 
 
 def test_cells_picks_cells_by_key_in_the_order_given(tmp_path, capsys):
-    argv = ["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "curriculum,n_walkers-10"]
+    argv = ["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "curriculum/,n_walkers-10"]
     cli.main([*argv, "--seeds", "2"])
     keys = [line.split()[-1] for line in capsys.readouterr().out.splitlines() if "seed" in line]
     assert keys == [
@@ -84,8 +84,11 @@ def test_cells_picks_cells_by_key_in_the_order_given(tmp_path, capsys):
     ]
     cli.main(["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "seed1,curriculum"])
     keys = [line.split()[-1] for line in capsys.readouterr().out.splitlines() if "seed" in line]
-    assert len(keys) == 7 and all(k.endswith("seed1") for k in keys[:6])  # each cell once
-    assert keys[6] == "multiwalker/trpo-curriculum/b30-e50/seed0"
+    assert len(keys) == 9 and all(k.endswith("seed1") for k in keys[:7])  # each cell once
+    assert keys[7:] == [
+        "multiwalker/trpo-curriculum/b30-e50/seed0",
+        "multiwalker/trpo-curriculum-5trials/b30-e50/seed0",
+    ]
 
 
 def test_bad_arguments_are_refused(tmp_path, capsys):
