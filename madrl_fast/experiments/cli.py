@@ -31,6 +31,11 @@ def parse_train_option(text: str) -> tuple[str, str | bool]:
     return key, value
 
 
+def comma_list(text: str) -> list[str]:
+    """``"a, b,"`` -> ``["a", "b"]`` (``--tasks``, ``--algos``, ``--cells``)."""
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
 def check_cells(exp: Experiment, extra: tuple[tuple[str, str], ...]) -> None:
     """Parses every cell's training command with ``madrl_fast.train``'s own parser, so a bad
     ``--train-option`` stops the grid before any cell starts (argparse exits with the message)."""
@@ -71,21 +76,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument(
         "--tasks",
-        type=lambda text: [t.strip() for t in text.split(",") if t.strip()],
+        type=comma_list,
         default=None,
         metavar="T1,T2",
         help="run only the cells of these tasks (default: all); the report covers every cell",
     )
     parser.add_argument(
         "--algos",
-        type=lambda text: [t.strip() for t in text.split(",") if t.strip()],
+        type=comma_list,
         default=None,
         metavar="A1,A2",
         help="run only the cells of these learners (default: all)",
     )
     parser.add_argument(
         "--cells",
-        type=lambda text: [t.strip() for t in text.split(",") if t.strip()],
+        type=comma_list,
         default=None,
         metavar="S1,S2",
         help="run only the cells whose key (the run directory under OUT/runs, as --dry-run "

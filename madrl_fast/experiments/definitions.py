@@ -264,7 +264,7 @@ def fig6(seeds: int, budget: float | None) -> Experiment:
     # iterations, 33 trials of 10), so its curriculum barely leaves the first lesson; this one
     # applies it every FIG6_FAST_TRIALS trials, to see what a curriculum that moves does.
     options += (("trials_per_round", FIG6_FAST_TRIALS),)
-    labels["method"] = f"PS-TRPO, curriculum, {FIG6_FAST_TRIALS} trials a round"
+    labels = {**labels, "method": f"PS-TRPO, curriculum, {FIG6_FAST_TRIALS} trials a round"}
     tag = f"curriculum-{FIG6_FAST_TRIALS}trials"
     cells += _cells("multiwalker", "trpo", seeds, budget, options, labels, tag=tag)
     missing = [
