@@ -72,6 +72,18 @@ def test_fig2_lists_what_the_scheme_refuses():
     assert all(("env_option", "obs_layout=image_xy") in c.options for c in cnn)
 
 
+def test_fig4_runs_the_large_task_on_two_envs():
+    exp = definitions.fig4(1, None)
+    assert [dict(c.labels)["policy"] for c in exp.cells] == ["mlp", "gru", "cnn"]
+    for cell in exp.cells:
+        argv = cell.train_argv("RUN")
+        assert argv[argv.index("--num-envs") + 1] == "2"  # a training curve point every ~8 its
+        assert "n_pursuers=200" in argv and "x_size=128" in argv and "n_catch=16" in argv
+        policy = dict(cell.labels)["policy"]
+        assert cell.key == f"pursuit/trpo-large-{policy}-num_envs-2/b20-e50/seed0"
+    assert ("env_option", "obs_layout=image_xy") in exp.cells[2].options
+
+
 def test_cells_picks_cells_by_key_in_the_order_given(tmp_path, capsys):
     argv = ["fig6", "--dry-run", "--out", str(tmp_path), "--cells", "curriculum/,n_walkers-10"]
     cli.main([*argv, "--seeds", "2"])

@@ -40,6 +40,13 @@ def test_table2_local_against_global_per_task():
     assert "paper 12.1 vs 8.1" in pursuit["claim"]
     # gap 4 against 2 * sqrt(1 + 1) = 2.83: beyond the noise
     assert "gap +4.00, more than 2 s.e. of the gap (2.83)" in pursuit["detail"]
+    assert pursuit["clear"] is True
+    # the same gap with larger errors (2 * sqrt(4 + 4) = 5.66): the verdict stands, within noise
+    for g in data["groups"][:2]:
+        g["policy"]["stderr"] = 2.0
+    pursuit = findings.check(data)[0]
+    assert (pursuit["holds"], pursuit["clear"]) == (True, False)
+    assert findings.check(data)[2]["clear"] is None  # undecided
 
 
 def test_table4_ranking_against_the_papers():
@@ -54,8 +61,11 @@ def test_table4_ranking_against_the_papers():
         group({"task": "waterworld", "method": "PS-A3C"}, 5.0),
         group({"task": "waterworld", "method": "PS-TRPO"}, 6.0),
     ]
-    result = verdicts({"experiment": "table4", "groups": groups})
+    data = {"experiment": "table4", "groups": groups}
+    result = verdicts(data)
     assert result == [("Pursuit", True), ("Multi-Walker", False), ("Waterworld", True)]
+    # every adjacent gap of 10 is clear; Waterworld's 1.0 (2 s.e. 2.83) is not
+    assert [f["clear"] for f in findings.check(data)] == [True, True, False]
 
 
 def fig2_data(values, random=0.0):
@@ -93,6 +103,8 @@ def test_fig2_sharing_ahead_and_the_best_architecture():
     # the GRU best in one scheme but not in the other: the claim fails
     values[("pursuit", "concurrent", "mlp")] = 3.5
     assert verdicts(fig2_data(values))[1] == ("Pursuit", False)
+    # ... by 0.5, and the winner's lead (3.5 vs 3.0) is what the verdict rests on: within noise
+    assert findings.check(fig2_data(values))[1]["clear"] is False
 
 
 def test_fig2_compares_returns_less_the_random_policys():
@@ -119,6 +131,8 @@ def test_fig4_the_cnn_alone_beats_the_heuristic():
         }
 
     assert verdicts(data(5.0, 8.0, 12.0)) == [("Large Pursuit", True)]
+    assert findings.check(data(5.0, 8.0, 12.0))[0]["clear"] is False  # 8 vs 10: 2 < 2.83
+    assert findings.check(data(5.0, 6.0, 14.0))[0]["clear"] is True
     assert verdicts(data(11.0, 8.0, 12.0)) == [("Large Pursuit", False)]  # the MLP beats it too
     assert verdicts(data(5.0, 8.0, 9.0)) == [("Large Pursuit", False)]
     assert verdicts(data(5.0, 8.0, None)) == [("Large Pursuit", None)]
@@ -156,15 +170,19 @@ def test_experiments_without_findings_and_the_markdown():
     assert findings.markdown([]) == []
     lines = findings.markdown(
         [
-            {"claim": "A: x", "holds": True, "detail": "d1"},
-            {"claim": "B: y", "holds": False, "detail": "d2"},
-            {"claim": "C: z", "holds": None, "detail": "d3"},
+            {"claim": "A: x", "holds": True, "clear": True, "detail": "d1"},
+            {"claim": "B: y", "holds": False, "clear": True, "detail": "d2"},
+            {"claim": "C: z", "holds": None, "clear": None, "detail": "d3"},
+            {"claim": "D: w", "holds": True, "clear": False, "detail": "d4"},
+            {"claim": "E: v", "holds": False, "clear": False, "detail": "d5"},
         ]
     )
-    assert lines[-3:] == [
+    assert lines[-5:] == [
         "- **holds**: A: x. d1.",
         "- **does not hold**: B: y. d2.",
         "- *not decided yet*: C: z. d3.",
+        "- **holds, within noise**: D: w. d4.",
+        "- **does not hold, within noise**: E: v. d5.",
     ]
 
 

@@ -207,12 +207,22 @@ def large_pursuit_options() -> tuple[tuple[str, Any], ...]:
     return tuple(("env_option", f"{k}={v}") for k, v in large.items())
 
 
+# Fig. 4's envs per run: a batch of 24 000 agent-steps is 120 steps of one 200-pursuer env, so
+# with the default 16 envs an iteration steps each env 7.5 times and an episode (500 steps) ends
+# once every ~63 iterations: a 20-minute run's training curve would have one or two points.
+# With 2 envs one ends every ~8 iterations, at the 16 envs' throughput (3 100 agent-steps/s
+# both, MLP policy; 1 env: 2 000).
+FIG4_NUM_ENVS = 2
+
+
 def fig4(seeds: int, budget: float | None) -> Experiment:
     cells = []
     for policy, env_options in _policies("pursuit"):
-        options = (("policy", policy), *large_pursuit_options(), *env_options)
+        options = (("policy", policy), ("num_envs", FIG4_NUM_ENVS), *large_pursuit_options())
+        options += env_options
         labels = {"task": "pursuit-large", "policy": policy}
-        cells += _cells("pursuit", "trpo", seeds, budget, options, labels, tag=f"large-{policy}")
+        tag = f"large-{policy}-num_envs-{FIG4_NUM_ENVS}"
+        cells += _cells("pursuit", "trpo", seeds, budget, options, labels, tag=tag)
     return Experiment(
         "fig4", "Fig. 4: the large Pursuit task, MLP / GRU / CNN", cells, figure="fig4"
     )

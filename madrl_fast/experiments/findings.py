@@ -4,7 +4,8 @@ Each check reads the report's data (``report.collect``) and returns :class:`Find
 claim as the paper makes it, whether our numbers agree (None while a cell it needs has no
 finished seed), and the numbers behind the verdict.  A comparison of two means also says
 whether their gap is more than twice the standard error of the difference
-(``sqrt(se_a² + se_b²)``), so a verdict that two seeds' noise could flip reads as such.
+(``sqrt(se_a² + se_b²)``), and a verdict resting on any gap that is not (``clear`` False) is
+written "within noise": two seeds' noise could flip it.
 
 Fig. 2 compares returns normalised by the random policy's (as the figure draws them); the
 other experiments compare the global returns as reported.
@@ -26,9 +27,14 @@ class Finding:
     holds: bool | None
     """True or False on our numbers; None while a cell the claim needs is unfinished."""
     detail: str
+    clear: bool | None = None
+    """Whether every gap the verdict compares is more than 2 s.e. of the gap (None while
+    undecided)."""
 
     def as_dict(self) -> dict[str, Any]:
-        return {"claim": self.claim, "holds": self.holds, "detail": self.detail}
+        return {
+            "claim": self.claim, "holds": self.holds, "clear": self.clear, "detail": self.detail
+        }  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -48,11 +54,19 @@ def _value(stats: dict[str, Any] | None, minus: dict[str, Any] | None = None) ->
     return _Value(stats["mean"] - offset, stats["stderr"] or 0.0)
 
 
+def _two_se(a: _Value, b: _Value) -> float:
+    return 2 * math.hypot(a.stderr, b.stderr)
+
+
+def _beyond(a: _Value, b: _Value) -> bool:
+    """Whether the gap between ``a`` and ``b`` is more than twice its standard error."""
+    return abs(a.mean - b.mean) > _two_se(a, b)
+
+
 def _margin(a: _Value, b: _Value) -> str:
     """``a`` against ``b``: the gap and how it compares with twice its standard error."""
-    gap, two_se = a.mean - b.mean, 2 * math.hypot(a.stderr, b.stderr)
-    size = "more" if abs(gap) > two_se else "less"
-    return f"gap {gap:+.2f}, {size} than 2 s.e. of the gap ({two_se:.2f})"
+    size = "more" if _beyond(a, b) else "less"
+    return f"gap {a.mean - b.mean:+.2f}, {size} than 2 s.e. of the gap ({_two_se(a, b):.2f})"
 
 
 def _task(task: str) -> str:
@@ -93,7 +107,7 @@ def table2(data: dict[str, Any]) -> list[Finding]:
             out.append(Finding(claim, None, _unfinished(missing)))
             continue
         detail = f"local {local.text()} vs global {glob.text()}: {_margin(local, glob)}"
-        out.append(Finding(claim, local.mean > glob.mean, detail))
+        out.append(Finding(claim, local.mean > glob.mean, detail, _beyond(local, glob)))
     return out
 
 
@@ -120,11 +134,11 @@ def table4(data: dict[str, Any]) -> list[Finding]:
             continue
         our_order = sorted(ours, key=lambda m: ours[m].mean, reverse=True)
         detail = "ours: " + _ranking(ours)
-        close = [
-            f"{a} vs {b}: {_margin(ours[a], ours[b])}"
-            for a, b in zip(our_order, our_order[1:], strict=False)
-        ]
-        out.append(Finding(claim, our_order == paper_order, detail + "; " + "; ".join(close)))
+        pairs = list(zip(our_order, our_order[1:], strict=False))
+        close = [f"{a} vs {b}: {_margin(ours[a], ours[b])}" for a, b in pairs]
+        clear = all(_beyond(ours[a], ours[b]) for a, b in pairs)
+        detail += "; " + "; ".join(close)
+        out.append(Finding(claim, our_order == paper_order, detail, clear))
     return out
 
 
@@ -152,19 +166,20 @@ def fig2(data: dict[str, Any]) -> list[Finding]:
         if missing:
             out.append(Finding(claim, None, _unfinished(missing)))
         else:
-            holds, parts = True, []
+            holds, clear, parts = True, True, []
             for policy in policies:
                 ran = {s: norm[(s, policy)] for s in SCHEMES if (s, policy) in norm}
                 if "shared" not in ran or len(ran) < 2:
                     continue
                 best_other = max((s for s in ran if s != "shared"), key=lambda s: ran[s].mean)
                 holds &= ran["shared"].mean > ran[best_other].mean
+                clear &= _beyond(ran["shared"], ran[best_other])
                 parts.append(
                     f"{policy.upper()}: " + _ranking(ran)
                     + f" (shared vs {best_other}: {_margin(ran['shared'], ran[best_other])})"
                 )  # fmt: skip
             detail = "; ".join(parts) or "no policy ran under two schemes"
-            out.append(Finding(claim, holds if parts else None, detail))
+            out.append(Finding(claim, holds if parts else None, detail, clear if parts else None))
 
         best = FIG2_BEST_POLICY.get(task)
         if best is None:
@@ -173,16 +188,17 @@ def fig2(data: dict[str, Any]) -> list[Finding]:
         if missing:
             out.append(Finding(claim, None, _unfinished(missing)))
             continue
-        holds, parts = True, []
+        holds, clear, parts = True, True, []
         for scheme in SCHEMES:
             ran = {p.upper(): norm[(scheme, p)] for p in policies if (scheme, p) in norm}
             if best.upper() not in ran or len(ran) < 2:
                 continue
-            winner = max(ran, key=lambda p: ran[p].mean)
-            holds &= winner == best.upper()
+            first, second = sorted(ran, key=lambda p: ran[p].mean, reverse=True)[:2]
+            holds &= first == best.upper()
+            clear &= _beyond(ran[first], ran[second])
             parts.append(f"{scheme}: " + _ranking(ran))
         detail = "; ".join(parts) or "no scheme ran two policies"
-        out.append(Finding(claim, holds if parts else None, detail))
+        out.append(Finding(claim, holds if parts else None, detail, clear if parts else None))
     return out
 
 
@@ -200,7 +216,8 @@ def fig4(data: dict[str, Any]) -> list[Finding]:
         f"{p.upper()} {v.text()} vs heuristic {heuristic.text()}: {_margin(v, heuristic)}"
         for p, v in values.items()
     )
-    return [Finding(claim, holds, detail)]
+    clear = all(_beyond(v, heuristic) for v in values.values())
+    return [Finding(claim, holds, detail, clear)]
 
 
 def fig6(data: dict[str, Any]) -> list[Finding]:
@@ -232,6 +249,7 @@ def _fig6_curriculum(points: dict[tuple[str, int], _Value], method: str) -> list
     first = Finding(
         claims[0], cur_hi.mean > fix_hi.mean,
         f"curriculum {cur_hi.text()} vs fixed {fix_hi.text()}: {_margin(cur_hi, fix_hi)}",
+        _beyond(cur_hi, fix_hi),
     )  # fmt: skip
     drops = {
         m: _Value(points[(m, lo)].mean - points[(m, hi)].mean,
@@ -242,6 +260,7 @@ def _fig6_curriculum(points: dict[tuple[str, int], _Value], method: str) -> list
         claims[1], drops[method].mean < drops["fixed n"].mean,
         f"drop {lo}→{hi}: curriculum {drops[method].text()}, fixed n "
         f"{drops['fixed n'].text()}: {_margin(drops[method], drops['fixed n'])}",
+        _beyond(drops[method], drops["fixed n"]),
     )  # fmt: skip
     return [first, second]
 
@@ -265,8 +284,13 @@ def markdown(findings: list[dict[str, Any]]) -> list[str]:
     """The report's lines on the findings (none when there are none)."""
     if not findings:
         return []
-    verdicts = {True: "**holds**", False: "**does not hold**", None: "*not decided yet*"}
+    verdicts = {True: "holds", False: "does not hold"}
     lines = ["", "The paper's findings, checked on these numbers:", ""]
     for f in findings:
-        lines.append(f"- {verdicts[f['holds']]}: {f['claim']}. {f['detail']}.")
+        if f["holds"] is None:
+            verdict = "*not decided yet*"
+        else:  # "within noise": a gap it rests on is less than 2 s.e. (module docstring)
+            noise = ", within noise" if f.get("clear") is False else ""
+            verdict = f"**{verdicts[f['holds']]}{noise}**"
+        lines.append(f"- {verdict}: {f['claim']}. {f['detail']}.")
     return lines
