@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -80,7 +81,8 @@ def _curves(data: dict[str, Any], x_field: str) -> dict[tuple, tuple[np.ndarray,
         n = min(len(r) for r in runs)
         x = np.array([row[x_field] for row in runs[0][:n]], float)
         y = np.array([[row["global_return"] for row in r[:n]] for r in runs], float)
-        with np.errstate(invalid="ignore"):
+        with warnings.catch_warnings():  # an iteration where no seed ended an episode: NaN
+            warnings.simplefilter("ignore", RuntimeWarning)
             curves[tuple(g["labels"].items())] = (x, np.nanmean(y, axis=0))
     return curves
 
