@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 from pathlib import Path
 
 import pytest
 
-from madrl_fast.experiments import cli, definitions, grid, plots, report
+from madrl_fast.experiments import archive, cli, definitions, grid, plots, report
 from madrl_fast.experiments.cells import Cell
 
 TINY = [
@@ -192,6 +193,66 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
     assert "another --out" in capsys.readouterr().err
 
 
+def _numbers(data):
+    """A report's numbers, without where its runs lay."""
+    return [
+        (g["labels"], g["policy"], g["heuristic"], g["random"],
+         [{k: v for k, v in s.items() if k != "run_dir"} for s in g["seeds"]])
+        for g in data["groups"]
+    ]  # fmt: skip
+
+
+def test_a_fresh_clone_skips_and_reports_finished_cells_from_their_records(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setitem(definitions.EXPERIMENTS, "table2", pursuit_only(definitions.table2))
+    out = tmp_path / "results"
+    argv = ["table2", "--out", str(out), *TINY]
+    data = cli.main(argv)
+    exp = definitions.EXPERIMENTS["table2"](1, None)
+    for cell in exp.cells:  # the grid recorded each cell when it finished
+        record = archive.load(out, cell.key)
+        ev = json.loads((grid.run_dir(out, cell) / "eval.json").read_text())
+        assert record["policy"]["returns"] == ev["policy"]["returns"]
+        assert record["random"]["returns"] == ev["random"]["returns"]
+        assert record["curve"]["iteration"] == [1] and record["budget_clock"] == "cpu"
+    # Another machine: the run directories stayed behind, the records came with the clone.
+    shutil.rmtree(out / "runs")
+    assert [grid.status(out, c).state for c in exp.cells] == ["done", "done"]
+    capsys.readouterr()
+    again = cli.main(argv)
+    assert "start " not in capsys.readouterr().out
+    assert _numbers(again) == _numbers(data)
+    assert len(plots._curves(out, again, "iteration")) == 2  # figures draw from the records
+
+    # A report that would drop a finished seed (its record lost too) is refused, not written.
+    archive.record_path(out, exp.cells[0].key).unlink()
+    before = (out / "table2.json").read_text()
+    with pytest.raises(SystemExit) as exc:
+        cli.main([*argv, "--report-only"])
+    assert exc.value.code == 2 and "refusing to overwrite" in capsys.readouterr().err
+    assert (out / "table2.json").read_text() == before
+    (out / "table2.json").unlink()  # the way to write the smaller report on purpose
+    smaller = cli.main([*argv, "--report-only"])
+    assert sorted(len(g["seeds"]) for g in smaller["groups"]) == [0, 1]
+
+
+def test_losses_names_dropped_seeds_points_and_curves():
+    seed = {"seed": 0, "curve": True}
+    old = {"experiment": "fig3", "groups": [{"labels": {"task": "pursuit"}, "seeds": [seed]}],
+           "points": [{"method": "curriculum", "n_walkers": 2, "episodes": 100}]}  # fmt: skip
+    assert report.losses(old, old) == []
+    no_curve = {**old, "groups": [{"labels": {"task": "pursuit"}, "seeds": [{"seed": 0}]}]}
+    assert report.losses(old, {**no_curve, "experiment": "table2"}) == []  # tables draw none
+    no_curve["groups"][0]["seeds"][0]["curve"] = False
+    assert report.losses(old, no_curve) == ["the training curve of {'task': 'pursuit'} seed 0"]
+    assert report.losses(old, {**old, "groups": [], "points": []}) == [
+        "{'task': 'pursuit'} seed 0",
+        "the training curve of {'task': 'pursuit'} seed 0",
+        "the point curriculum at 2 walkers (100 episodes)",
+    ]
+
+
 def test_a_cell_held_by_a_live_process_is_not_started_twice(tmp_path):
     directory = tmp_path / "cell"
     assert grid.take_lock(directory)
@@ -271,6 +332,10 @@ def test_fig6_points_for_fixed_counts_and_the_curriculum(tmp_path, monkeypatch, 
     assert os.path.exists(os.path.join(run_dir, "eval_n_walkers3.json"))
     assert (out / "fig6.png").read_bytes()[:4] == b"\x89PNG"
     assert "| curriculum | 3 |" in (out / "fig6.md").read_text()
+    # The evaluations at every count are in the records: a clone without the run directories
+    # reports the same points.
+    shutil.rmtree(out / "runs")
+    assert cli.main(["fig6", "--out", str(out), *tiny, "--report-only"])["points"] == data["points"]
 
 
 def test_refresh_baselines_replays_the_heuristic_and_random_on_the_same_episodes(

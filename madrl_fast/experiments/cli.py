@@ -163,7 +163,10 @@ def main(argv: list[str] | None = None) -> dict | None:
         return None
     if args.refresh_baselines:
         for s in statuses:
-            if s.state == "done":
+            if s.state == "done" and not grid.has_run(s.run_dir):
+                print(f"kept   {s.cell.key}: recorded without its run directory here (the "
+                      "record keeps the baselines it was evaluated with)")  # fmt: skip
+            elif s.state == "done":
                 new = baselines.refresh(s.run_dir)
                 was = new["baselines_refreshed"]["previous_heuristic_mean"]
                 now = new["heuristic"]["mean_return"] if new["heuristic"] else None
@@ -178,7 +181,10 @@ def main(argv: list[str] | None = None) -> dict | None:
         exp_all = EXPERIMENTS[args.name](shown, args.budget_minutes)
         exp_all.command = exp.command.replace(f"--seeds {args.seeds}", f"--seeds {shown}")
         exp = exp_all
-    data = report.write(args.out, exp)
+    try:
+        data = report.write(args.out, exp)
+    except ValueError as e:  # it would drop results that the report on disk has
+        parser.error(str(e))
     print(f"wrote {args.out / (args.name + '.json')} and {args.out / (args.name + '.md')}")
     return data
 

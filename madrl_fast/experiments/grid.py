@@ -2,7 +2,9 @@
 
 A cell's run directory tells its state: ``eval.json`` there means finished (skipped);
 ``checkpoint.pt`` without it means killed or stopped before its evaluation (resumed with the
-budget it has left, or just evaluated when none is left); nothing means a fresh start.  At most
+budget it has left, or just evaluated when none is left).  Without a run directory, a record
+in ``OUT/cells`` (:mod:`madrl_fast.experiments.archive`, written when a cell finishes) means
+finished on another machine or checkout; nothing means a fresh start.  At most
 ``jobs`` cells run at once, each ``python -m madrl_fast.train`` with one torch thread and
 ``OMP_NUM_THREADS=1``, its output in ``OUT/logs/<key>.log``.  A cell that fails is reported and
 the others go on.  Ctrl-C reaches the children too (same process group): each stops after its
@@ -27,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from madrl_fast.experiments import archive
 from madrl_fast.experiments.cells import Cell, flags
 from madrl_fast.runner.config import RUN_CONTROL_FIELDS
 from madrl_fast.runner.files import write_json
@@ -93,10 +96,17 @@ def finished(directory: Path) -> bool:
     return (directory / "eval.json").exists() and not _stopped_by_signal(directory)
 
 
+def has_run(directory: Path) -> bool:
+    """A run was started in ``directory`` on this machine (then it, not a record, decides)."""
+    return any(
+        (directory / name).exists() for name in ("config.json", "checkpoint.pt", "eval.json")
+    )
+
+
 def status(out: Path, cell: Cell) -> CellStatus:
     """Where ``cell`` stands in ``out`` (reads the checkpoint's counters for a resume)."""
     directory = run_dir(out, cell)
-    if finished(directory):
+    if finished(directory) or (not has_run(directory) and archive.load(out, cell.key)):
         return CellStatus(cell, directory, "done", 0.0)
     if (directory / "checkpoint.pt").exists():
         from madrl_fast.runner.loop import read_checkpoint
@@ -133,9 +143,17 @@ def _stopped_by_signal(directory: Path) -> bool:
 
 
 def seeds_on_disk(out: Path) -> int:
-    """1 + the highest seed of any cell directory under ``OUT/runs`` (0 when none)."""
+    """1 + the highest seed of any cell directory under ``OUT/runs`` or record under
+    ``OUT/cells`` (0 when none)."""
     seeds = [int(p.name[4:]) for p in (out / "runs").glob("**/seed*") if p.name[4:].isdigit()]
-    return max(seeds, default=-1) + 1
+    return max(seeds + archive.recorded_seeds(out), default=-1) + 1
+
+
+def record(out: Path, cell: Cell) -> dict[str, Any]:
+    """Writes and returns the record of ``cell``'s finished run directory."""
+    directory = run_dir(out, cell)
+    extra = {"cpu_share": cpu_share(directory), "budget_clock": budget_clock(directory)}
+    return archive.save_from_run(out, cell.key, directory, extra)
 
 
 def check_train_options(out: Path, extra: tuple[tuple[str, str], ...]) -> None:
@@ -257,6 +275,8 @@ def run(
                 record_session(s.run_dir, wall_s, cpu_s)
                 release_lock(s.run_dir)
                 if code == 0:
+                    if finished(s.run_dir):  # not when a signal stopped it
+                        record(out, s.cell)
                     ran.append(s.cell.key)
                     share = f"{cpu_s / 60:.1f} CPU-min in {wall_s / 60:.1f} min"
                     print(f"done   {s.cell.key} ({share})", flush=True)

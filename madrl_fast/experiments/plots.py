@@ -10,9 +10,9 @@ from typing import Any
 
 import numpy as np
 
+from madrl_fast.experiments import archive
 from madrl_fast.experiments.definitions import SCHEMES, TASK_NAMES, Experiment
 from madrl_fast.runner.files import atomic_write_bytes
-from madrl_fast.runner.metrics import read_metrics
 
 
 def _pyplot() -> Any:
@@ -69,18 +69,21 @@ def fig2(out: Path, exp: Experiment, data: dict[str, Any], path: Path) -> None:
     _save(fig, path)
 
 
-def _curves(data: dict[str, Any], x_field: str) -> dict[tuple, tuple[np.ndarray, np.ndarray]]:
+def _curves(
+    out: Path, data: dict[str, Any], x_field: str
+) -> dict[tuple, tuple[np.ndarray, np.ndarray]]:
     """Per group: the training episodes' mean global return per iteration, averaged over the
-    finished seeds (up to the shortest seed's length), against ``x_field``."""
+    finished seeds (up to the shortest seed's length), against ``x_field``; from the cells'
+    records (:mod:`madrl_fast.experiments.archive`)."""
     curves = {}
     for g in data["groups"]:
-        runs = [read_metrics(Path(s["run_dir"]) / "metrics.csv") for s in g["seeds"]]
-        runs = [r for r in runs if r]
+        runs = [(archive.load(out, s["key"]) or {}).get("curve") for s in g["seeds"]]
+        runs = [r for r in runs if r and r["iteration"]]
         if not runs:
             continue
-        n = min(len(r) for r in runs)
-        x = np.array([row[x_field] for row in runs[0][:n]], float)
-        y = np.array([[row["global_return"] for row in r[:n]] for r in runs], float)
+        n = min(len(r["iteration"]) for r in runs)
+        x = np.array(runs[0][x_field][:n], float)
+        y = np.array([[np.nan if v is None else v for v in r["global_return"][:n]] for r in runs])
         with warnings.catch_warnings():  # an iteration where no seed ended an episode: NaN
             warnings.simplefilter("ignore", RuntimeWarning)
             curves[tuple(g["labels"].items())] = (x, np.nanmean(y, axis=0))
@@ -88,10 +91,10 @@ def _curves(data: dict[str, Any], x_field: str) -> dict[tuple, tuple[np.ndarray,
 
 
 def _curve_panels(
-    data: dict[str, Any], path: Path, x_field: str, x_label: str, line_label: str
+    out: Path, data: dict[str, Any], path: Path, x_field: str, x_label: str, line_label: str
 ) -> None:
     plt = _pyplot()
-    curves = _curves(data, x_field)
+    curves = _curves(out, data, x_field)
     tasks = list(dict.fromkeys(g["labels"]["task"] for g in data["groups"]))
     fig, axes = plt.subplots(1, len(tasks), figsize=(5.5 * len(tasks), 3.8), squeeze=False)
     for ax, task in zip(axes[0], tasks, strict=True):
@@ -118,12 +121,12 @@ def _curve_panels(
 
 def fig3(out: Path, exp: Experiment, data: dict[str, Any], path: Path) -> None:
     """Training curves against wall time, one line per learner, one panel per task."""
-    _curve_panels(data, path, "wall_time_s", "wall time (s)", "method")
+    _curve_panels(out, data, path, "wall_time_s", "wall time (s)", "method")
 
 
 def fig4(out: Path, exp: Experiment, data: dict[str, Any], path: Path) -> None:
     """Return against iteration on the large Pursuit task, one line per policy."""
-    _curve_panels(data, path, "iteration", "iteration", "policy")
+    _curve_panels(out, data, path, "iteration", "iteration", "policy")
 
 
 def fig6(out: Path, exp: Experiment, data: dict[str, Any], path: Path) -> None:

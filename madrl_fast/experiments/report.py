@@ -15,14 +15,14 @@ from typing import Any
 
 import numpy as np
 
-from madrl_fast.experiments import findings
+from madrl_fast.experiments import archive, findings, grid
 from madrl_fast.experiments.definitions import (
     PAPER_TABLE2,
     PAPER_TABLE4,
     TASK_NAMES,
     Experiment,
 )
-from madrl_fast.experiments.grid import budget_clock, cpu_share, finished, run_dir
+from madrl_fast.experiments.grid import finished, has_run, run_dir
 from madrl_fast.runner.files import atomic_write_bytes, write_json
 
 
@@ -33,23 +33,31 @@ def _pooled(returns: list[float]) -> dict[str, Any]:
 
 
 def cell_result(out: Path, cell: Any) -> dict[str, Any] | None:
-    """The cell's ``eval.json`` digest, None when it has not finished (a run stopped by a
-    signal evaluates too, but is to be resumed)."""
-    path = run_dir(out, cell) / "eval.json"
-    if not finished(path.parent):
-        return None
-    ev = json.loads(path.read_text())
+    """The cell's evaluation digest, None when it has not finished (a run stopped by a signal
+    evaluates too, but is to be resumed).  A finished run directory is read, and its record in
+    ``OUT/cells`` rewritten from it; without a run directory the record is read."""
+    directory = run_dir(out, cell)
+    if has_run(directory):
+        if not finished(directory):
+            return None
+        rec = grid.record(out, cell)
+    else:
+        rec = archive.load(out, cell.key)
+        if rec is None:
+            return None
     digest = {
         "seed": cell.seed,
-        "run_dir": str(run_dir(out, cell)),
-        "iteration": ev.get("iteration"),
-        "agent_steps": ev.get("agent_steps"),
-        "stop_reason": ev.get("stop_reason"),
-        "cpu_share": cpu_share(run_dir(out, cell)),
-        "budget_clock": budget_clock(run_dir(out, cell)),
+        "key": cell.key,
+        "run_dir": str(directory),
+        "iteration": rec.get("iteration"),
+        "agent_steps": rec.get("agent_steps"),
+        "stop_reason": rec.get("stop_reason"),
+        "cpu_share": rec.get("cpu_share"),
+        "budget_clock": rec.get("budget_clock", "wall"),
+        "curve": rec.get("curve") is not None,
     }
     for name in ("policy", "heuristic", "random"):
-        r = ev.get(name)
+        r = rec.get(name)
         digest[name] = None if r is None else {k: r[k] for k in ("mean_return", "stderr")}
         digest[f"{name}_returns"] = None if r is None else r["returns"]
     return digest
@@ -122,22 +130,32 @@ def collect(out: Path, exp: Experiment) -> dict[str, Any]:
     return data
 
 
-def curriculum_eval(run_dir: Path, n_walkers: int, episodes: int) -> dict[str, Any]:
-    """The curriculum policy of ``run_dir`` at ``n_walkers``: ``evaluate_all`` on fresh envs,
-    computed once and kept in ``RUN_DIR/eval_n_walkers<n>.json``."""
-    path = run_dir / f"eval_n_walkers{n_walkers}.json"
-    if path.exists():
-        return json.loads(path.read_text())
-    from madrl_fast.runner.evaluate_cli import with_env_options
-    from madrl_fast.runner.loop import evaluate_learner, load_run
-    from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
+def curriculum_eval(out: Path, cell: Any, n_walkers: int) -> dict[str, Any] | None:
+    """The curriculum policy of ``cell`` at ``n_walkers`` (``evaluate_learner``'s ``policy``
+    entry): from the cell's record, else played on fresh envs from its run directory (once:
+    kept in ``RUN_DIR/eval_n_walkers<n>.json`` and the record); None when neither is here."""
+    name = archive.evaluation_name(n_walkers)
+    recorded = (archive.load(out, cell.key) or {}).get("evaluations", {}).get(name)
+    if recorded is not None:
+        return recorded
+    directory = run_dir(out, cell)
+    if not finished(directory):
+        return None
+    path = directory / f"eval_n_walkers{n_walkers}.json"
+    if not path.exists():
+        from madrl_fast.runner.evaluate_cli import with_env_options
+        from madrl_fast.runner.loop import evaluate_learner, load_run
+        from madrl_fast.seeding import EVAL_SEED_KEY, seed_for
 
-    loaded = load_run(run_dir)
-    run = with_env_options(loaded["run"], loaded["learner"], {"n_walkers": n_walkers})
-    seed = seed_for(run.seed, EVAL_SEED_KEY)
-    result = evaluate_learner(run, loaded["learner"], episodes, seed, run.eval_deterministic)
-    write_json(path, result)
-    return json.loads(path.read_text())
+        loaded = load_run(directory)
+        run = with_env_options(loaded["run"], loaded["learner"], {"n_walkers": n_walkers})
+        seed = seed_for(run.seed, EVAL_SEED_KEY)
+        result = evaluate_learner(run, loaded["learner"], cell.eval_episodes, seed,
+                                  run.eval_deterministic)  # fmt: skip
+        write_json(path, result)
+    policy = json.loads(path.read_text())["policy"]
+    archive.add_evaluation(out, cell.key, name, policy)
+    return policy
 
 
 def fig6_points(out: Path, exp: Experiment) -> list[dict[str, Any]]:
@@ -158,9 +176,10 @@ def fig6_points(out: Path, exp: Experiment) -> list[dict[str, Any]]:
             continue
         method = labels["method"].removeprefix("PS-TRPO, ")  # "curriculum", or a variant
         for n in FIG6_WALKERS:
-            ev = curriculum_eval(Path(result["run_dir"]), n, cell.eval_episodes)
-            points.append({"method": method, "n_walkers": n, "seed": cell.seed,
-                           "returns": ev["policy"]["returns"]})  # fmt: skip
+            ev = curriculum_eval(out, cell, n)
+            if ev is not None:  # recorded without this count, and no run directory here
+                points.append({"method": method, "n_walkers": n, "seed": cell.seed,
+                               "returns": ev["returns"]})  # fmt: skip
     pooled: dict[tuple[str, int], list[float]] = {}
     for p in points:
         pooled.setdefault((p["method"], p["n_walkers"]), []).extend(p["returns"])
@@ -260,11 +279,54 @@ def markdown(data: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+CURVE_FIGURES = ("fig3", "fig4")  # drawn from the training curves of the cells
+
+
+def _finished_seeds(data: dict[str, Any], with_curve: bool) -> set[tuple]:
+    """(group labels, seed) of every finished seed of a report (``with_curve``: of those whose
+    curve could be drawn; a report written before the records had the run directories)."""
+    return {
+        (tuple(sorted(g["labels"].items())), s["seed"])
+        for g in data.get("groups", [])
+        for s in g["seeds"]
+        if not with_curve or s.get("curve", True)
+    }
+
+
+def losses(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+    """What a report ``new`` would drop from the report ``old`` it replaces: finished seeds,
+    Fig. 6 points, training curves of a curve figure (run directories and records missing)."""
+    lost = [f"{dict(labels)} seed {seed}" for labels, seed in
+            sorted(_finished_seeds(old, False) - _finished_seeds(new, False))]  # fmt: skip
+    if new.get("experiment") in CURVE_FIGURES:
+        lost += [f"the training curve of {dict(labels)} seed {seed}" for labels, seed in
+                 sorted(_finished_seeds(old, True) - _finished_seeds(new, True))]  # fmt: skip
+    points = {(p["method"], p["n_walkers"], p["episodes"]) for p in new.get("points") or []}
+    lost += [f"the point {p['method']} at {p['n_walkers']} walkers ({p['episodes']} episodes)"
+             for p in old.get("points") or []
+             if (p["method"], p["n_walkers"], p["episodes"]) not in points]  # fmt: skip
+    return lost
+
+
 def write(out: Path, exp: Experiment) -> dict[str, Any]:
     """Writes ``OUT/NAME.json`` and ``OUT/NAME.md`` (and the figure, for a figure); returns the
     JSON's content.  A hand-written ``OUT/NAME.notes.md`` (what limits the cells that fall short,
-    with the measurements behind it) is appended to the Markdown as it is."""
+    with the measurements behind it) is appended to the Markdown as it is.
+
+    Raises ``ValueError``, writing nothing, when the report would drop results that the one it
+    replaces has (their run directories and records are not under ``OUT``): results are not
+    lost to a report written on a machine that lacks them."""
     data = collect(out, exp)
+    previous = out / f"{exp.name}.json"
+    if previous.exists():
+        lost = losses(json.loads(previous.read_text()), json.loads(json.dumps(data)))
+        if lost:
+            raise ValueError(
+                f"refusing to overwrite {previous}: it has {len(lost)} result(s) that neither a "
+                f"run directory under {out / 'runs'} nor a record under {out / 'cells'} holds "
+                f"here (first: {lost[0]}); restore them, or delete {previous} to write a report "
+                "without them"
+            )
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / f"{exp.name}.json", data)
     notes = out / f"{exp.name}.notes.md"
