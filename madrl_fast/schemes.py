@@ -20,7 +20,8 @@ evaluation and the checkpoints never ask which scheme they hold:
 ``centralized``     one network on the joint observation (all agents' observations
                     concatenated; images along channels) with factored per-agent heads: a
                     product of per-agent categoricals / one diagonal Gaussian over all agents'
-                    actions (the paper's factorisation); it learns from the team-mean reward
+                    actions (the paper's factorisation); it learns from the team-mean reward;
+                    its GRU keeps one state per env and sees every agent's previous action
 ==================  =========================================================================
 
 ``SCHEME_INFO`` says how each scheme counts its batch (REF: agent-steps for PS, env-steps else).
@@ -39,7 +40,7 @@ import torch
 from torch import Tensor, nn
 from torch.distributions import Categorical, Distribution, Independent, Normal
 
-from madrl_fast.nets import make_policy
+from madrl_fast.nets import GRUPolicy, make_policy
 
 SCHEMES = ("shared", "concurrent", "centralized")
 # batch accounting of each scheme (spec 5.2): "agent" = T * E * A rows, "env" = T * E env-steps
@@ -257,6 +258,52 @@ def joint_observation_space(space: gym.spaces.Box, n_agents: int) -> gym.spaces.
     return gym.spaces.Box(low, high, dtype=space.dtype)
 
 
+def wide_action_space(
+    action_space: gym.spaces.Discrete | gym.spaces.Box, n_agents: int
+) -> gym.spaces.Discrete | gym.spaces.Box:
+    """The output space of a centralized network: ``Discrete(n_agents * n)`` (the logits of
+    every agent's categorical side by side) or the ``Box`` of the concatenated action vector."""
+    if isinstance(action_space, gym.spaces.Discrete):
+        return gym.spaces.Discrete(n_agents * int(action_space.n))
+    low, high = action_space.low.repeat(n_agents), action_space.high.repeat(n_agents)
+    return gym.spaces.Box(low, high, dtype=action_space.dtype)
+
+
+class JointActionGRU(GRUPolicy):
+    """The centralized scheme's recurrent network: a ``GRUPolicy`` on the joint observation
+    whose head is the wide action space and whose input action is the joint previous action.
+
+    For a Box task that is the concatenated vector (the parent's encoding of the wide Box); for
+    a Discrete one, every agent's previous index as its own one-hot, side by side (the parent
+    would read one index of ``Discrete(A * n)``).
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        action_space: gym.spaces.Discrete | gym.spaces.Box,
+        n_agents: int,
+        **kw: Any,
+    ):
+        super().__init__(obs_dim, wide_action_space(action_space, n_agents), **kw)
+        self.n_agents = n_agents
+
+    def _encode_action(self, prev_action: Any, batch: torch.Size, reset: Tensor) -> Tensor:
+        if not self.discrete:
+            return super()._encode_action(prev_action, batch, reset)
+        ref = next(self.parameters())
+        idx = torch.as_tensor(prev_action, device=ref.device)
+        if idx.shape != (*batch, self.n_agents) or idx.is_floating_point():
+            raise ValueError(
+                f"prev_action must be integer indices of shape {(*batch, self.n_agents)} (one "
+                f"per agent), got {idx.dtype} {tuple(idx.shape)}"
+            )
+        idx = torch.where(reset.unsqueeze(-1), 0, idx.long())  # placeholders on reset rows
+        classes = torch.arange(self.action_enc_dim // self.n_agents, device=ref.device)
+        enc = (idx.unsqueeze(-1) == classes).to(ref.dtype).flatten(-2)  # [*batch, A * n]
+        return torch.where(reset.unsqueeze(-1), 0.0, enc)
+
+
 class CentralizedPolicy(SchemePolicy):
     """One network on the joint observation with factored per-agent heads.
 
@@ -265,21 +312,46 @@ class CentralizedPolicy(SchemePolicy):
     actions, or one diagonal Gaussian over the A * k joint action vector split per agent.  The
     joint policy is the product of the per-agent distributions (``Independent`` over the agent
     axis), which the trainer uses for the surrogate and the KL.
+
+    A recurrent ``base`` (``JointActionGRU``) keeps one hidden state per env: it is held on
+    every agent's row of the scheme interface's ``[*B, A, H]`` state (all rows equal), so the
+    actors and the trainer carry it as they carry the other schemes' states; an env's episode
+    starts for all its agents at once.
     """
 
     def __init__(self, base: nn.Module, n_agents: int, obs_shape: tuple[int, ...]):
-        if hasattr(base, "sequence"):
-            raise ValueError("scheme='centralized' supports policy 'mlp' or 'cnn', not 'gru'")
-        super().__init__(n_agents, False, None)
+        recurrent = hasattr(base, "sequence")
+        super().__init__(n_agents, recurrent, getattr(base, "hidden_size", None))
         self.base = base
         self.obs_shape = tuple(obs_shape)
 
-    def forward(self, obs: Any) -> Distribution:
+    def _factored(self, dist: Distribution) -> Distribution:
+        tensors = dist_tensors(dist)  # each [*B, A * n] or [*B, A * k]
+        return dist_from_tensors(tuple(t.unflatten(-1, (self.n_agents, -1)) for t in tensors))
+
+    def forward(
+        self,
+        obs: Any,
+        prev_actions: Any = None,
+        starts: Any = None,
+        initial_state: Tensor | None = None,
+        return_state: bool = False,
+    ) -> Any:
         obs = torch.as_tensor(obs)
         self._check_agents(obs, len(self.obs_shape))
         joint = joint_observation(obs, self.obs_shape)
-        tensors = dist_tensors(self.base(joint))  # each [*B, A * n] or [*B, A * k]
-        return dist_from_tensors(tuple(t.unflatten(-1, (self.n_agents, -1)) for t in tensors))
+        if not self.recurrent:
+            return self._factored(self.base(joint))
+        prev = torch.as_tensor(prev_actions)
+        if not self.base.discrete:  # [T, *B, A, k] -> the joint vector [T, *B, A * k]
+            prev = prev.flatten(-2)
+        env_starts = torch.as_tensor(starts, dtype=torch.bool)[..., 0]  # [T, *B]
+        dist, h = self.base.sequence(
+            joint, prev, env_starts, initial_state[..., 0, :], return_state=True
+        )
+        h = h.unsqueeze(-2).expand(*h.shape[:-1], self.n_agents, h.shape[-1])
+        dist = self._factored(dist)
+        return (dist, h) if return_state else dist
 
 
 def build_scheme_policy(
@@ -306,15 +378,17 @@ def build_scheme_policy(
             make_policy(kind, observation_space, action_space, **size) for _ in range(n_agents)
         ]
         return ConcurrentPolicy(bases, obs_shape)
-    if kind == "gru":
-        raise ValueError("scheme='centralized' supports policy 'mlp' or 'cnn', not 'gru'")
-    if isinstance(action_space, gym.spaces.Discrete):
-        wide: gym.Space = gym.spaces.Discrete(n_agents * int(action_space.n))
-    else:
-        low = action_space.low.repeat(n_agents)
-        wide = gym.spaces.Box(low, action_space.high.repeat(n_agents), dtype=action_space.dtype)
     joint_space = joint_observation_space(observation_space, n_agents)
-    return CentralizedPolicy(make_policy(kind, joint_space, wide, **size), n_agents, obs_shape)
+    if kind == "gru":
+        if len(joint_space.shape) != 1:
+            raise ValueError(
+                f"'gru' policies need vector observations (obs_dim,), got shape "
+                f"{tuple(observation_space.shape)}; use kind='cnn' or a vector observation layout"
+            )
+        network: nn.Module = JointActionGRU(joint_space.shape[0], action_space, n_agents, **size)
+    else:
+        network = make_policy(kind, joint_space, wide_action_space(action_space, n_agents), **size)
+    return CentralizedPolicy(network, n_agents, obs_shape)
 
 
 def rollout_steps(scheme: str, batch_size: int, num_envs: int, n_agents: int) -> int:

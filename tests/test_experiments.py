@@ -64,9 +64,12 @@ def test_cells_share_a_run_directory_when_only_defaults_differ():
     assert glob[0].key == "pursuit/trpo-reward-global/b20-e50/seed0"
 
 
-def test_fig2_lists_what_the_scheme_refuses():
+def test_fig2_has_every_scheme_and_policy():
     exp = definitions.fig2(1, 5.0)
-    assert any("centralized gru" in m for m in exp.missing)
+    assert exp.missing == []
+    combos = {(c.env, dict(c.labels)["scheme"], dict(c.labels)["policy"]) for c in exp.cells}
+    assert len(combos) == 3 * 3 + 3 * 3 * 2  # Pursuit with the CNN, the others MLP and GRU
+    assert ("multiant", "centralized", "gru") in combos
     assert {c.budget_minutes for c in exp.cells} == {5.0}
     cnn = [c for c in exp.cells if dict(c.labels)["policy"] == "cnn"]
     assert cnn and all(c.env == "pursuit" for c in cnn)

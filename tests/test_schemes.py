@@ -84,6 +84,37 @@ def test_centralized_policy_factors_over_agents(action_space):
     assert not torch.allclose(dist.log_prob(a0)[:, 0], policy(other).log_prob(a0)[:, 0])
 
 
+@pytest.mark.parametrize("action_space", [DISCRETE, BOX])
+def test_centralized_gru_keeps_one_state_per_env_and_sees_every_agents_action(action_space):
+    torch.manual_seed(3)
+    A, T, E = 3, 5, 2
+    policy = build_scheme_policy("centralized", "gru", OBS, action_space, A, (8,))
+    assert policy.recurrent and policy.initial_state(E).shape == (E, A, policy.hidden_size)
+    obs = torch.randn(T, E, A, 5)
+    discrete = isinstance(action_space, gym.spaces.Discrete)
+    prev = torch.randint(0, 4, (T, E, A)) if discrete else torch.randn(T, E, A, 2)
+    starts = (torch.rand(T, E) < 0.3)[:, :, None].expand(T, E, A)
+    h0 = torch.randn(E, 1, policy.hidden_size).expand(E, A, -1)
+    dist, h = policy(obs, prev, starts, h0, return_state=True)
+    assert dist.batch_shape == (T, E, A) and h.shape == (E, A, policy.hidden_size)
+    assert torch.equal(h[:, 0], h[:, 2])  # one joint state, on every agent's row
+    # Stepping one step at a time (the actors) gives the unrolled sequence (the TRPO step).
+    state, step_logps = h0, []
+    action = dist.sample()
+    for t in range(T):
+        d, state = policy.step(obs[t], prev[t], state, starts[t, :, 0])
+        step_logps.append(d.log_prob(action[t]))
+    torch.testing.assert_close(torch.stack(step_logps), dist.log_prob(action))
+    torch.testing.assert_close(state, h)
+    # Agent 0's action distribution depends on agent 2's previous action (the joint input).
+    other = prev.clone()
+    other[1:, :, 2] = (other[1:, :, 2] + 1) % 4 if discrete else other[1:, :, 2] + 1.0
+    starts_none = torch.zeros(T, E, A, dtype=torch.bool)
+    a = policy(obs, prev, starts_none, h0).log_prob(action)[1:, :, 0]
+    b = policy(obs, other, starts_none, h0).log_prob(action)[1:, :, 0]
+    assert not torch.allclose(a, b)
+
+
 def test_joint_observation_layouts():
     vec = torch.arange(2 * 3 * 4.0).reshape(2, 3, 4)  # (E, A, d)
     assert torch.equal(joint_observation(vec, (4,)), vec.reshape(2, 12))
@@ -102,14 +133,22 @@ def test_batch_accounting_per_scheme():
 def test_bad_scheme_arguments():
     with pytest.raises(ValueError, match="scheme"):
         build_scheme_policy("pooled", "mlp", OBS, DISCRETE, 2)
-    with pytest.raises(ValueError, match="centralized"):
-        build_scheme_policy("centralized", "gru", OBS, DISCRETE, 2)
+    with pytest.raises(ValueError, match="vector observations"):
+        build_scheme_policy("centralized", "gru", gym.spaces.Box(0, 1, (3, 3, 2)), DISCRETE, 2)
     with pytest.raises(ValueError, match="n_agents"):
         build_scheme_policy("shared", "mlp", OBS, DISCRETE, 0)
     with pytest.raises(ValueError, match="agents"):
         build_scheme_policy("concurrent", "mlp", OBS, DISCRETE, 3)(torch.randn(4, 2, 5))
-    with pytest.raises(ValueError, match="centralized"):
-        TRPOConfig(scheme="centralized", policy="gru")
+    joint_gru = build_scheme_policy("centralized", "gru", OBS, DISCRETE, 2)
+    with pytest.raises(ValueError, match="per agent"):  # one previous index for each agent
+        joint_gru.step(
+            torch.randn(3, 2, 5),
+            torch.zeros(3, dtype=torch.long),
+            joint_gru.initial_state(3),
+            torch.ones(3, dtype=torch.bool),
+        )
+    with pytest.raises(ValueError, match="TRPOConfig.scheme"):
+        TRPOConfig(scheme="pooled")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -153,6 +192,7 @@ def _probe_run(tmp_path, capsys, scheme: str, policy: str, options: dict, **kw: 
         ("concurrent", "mlp", {"continuous": True}),
         ("centralized", "mlp", {"continuous": True}),
         ("shared", "gru", {"memory": True}),
+        ("centralized", "gru", {"memory": True}),
     ],
 )
 def test_scheme_and_policy_learn_the_probe_optimum(

@@ -280,7 +280,6 @@ def test_cli_flags_map_onto_the_config(tmp_path):
         ["--env-option", "=3"],
         ["--reward", "team"],
         ["--scheme", "pooled"],
-        ["--scheme", "centralized", "--policy", "gru"],
         ["--num-envs", "0"],
         ["--resume", "somewhere", "--gamma", "0.9"],  # learning settings are fixed on resume
     ],

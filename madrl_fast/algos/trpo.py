@@ -119,8 +119,6 @@ class TRPOConfig(LearnerConfig):
         for name, ok in checks.items():
             if not ok:
                 raise ValueError(f"TRPOConfig.{name}: invalid value {getattr(self, name)!r}")
-        if self.scheme == "centralized" and self.policy == "gru":
-            raise ValueError("TRPOConfig.policy: scheme 'centralized' supports 'mlp' or 'cnn'")
         if self.scheme == "concurrent" and self.cg_subsample < 1.0:
             raise ValueError(
                 "TRPOConfig.cg_subsample: the concurrent scheme's per-agent step uses the whole "
