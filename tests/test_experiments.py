@@ -227,6 +227,8 @@ def test_a_fresh_clone_skips_and_reports_finished_cells_from_their_records(
     assert "start " not in capsys.readouterr().out
     assert _numbers(again) == _numbers(data)
     assert len(plots._curves(out, again, "iteration")) == 2  # figures draw from the records
+    cli.main([*argv, "--refresh-baselines"])  # nothing to replay without the run directories
+    assert capsys.readouterr().out.count("kept ") == 2
 
     # A report that would drop a finished seed (its record lost too) is refused, not written.
     archive.record_path(out, exp.cells[0].key).unlink()
