@@ -112,6 +112,7 @@ def test_bad_arguments_are_refused(tmp_path, capsys):
         (["table2", "--seeds", "0"], "--seeds"),
         (["table2", "--jobs", "0"], "--jobs"),
         (["table2", "--budget-minutes", "-1"], "--budget-minutes"),
+        (["table2", "--time-limit", "0"], "--time-limit"),
         (["table2", "--train-option", "nonsense"], "FLAG=VALUE"),
         (["table2", "--train-option", "no_such_flag=1", "--dry-run"], "no-such-flag"),
         (["fig6", "--cells", "curriculum,n_walkers-12", "--dry-run"], "['n_walkers-12']"),
@@ -256,6 +257,23 @@ def test_losses_names_dropped_seeds_points_and_curves():
         "the training curve of {'task': 'pursuit'} seed 0",
         "the point curriculum at 2 walkers (100 episodes)",
     ]
+
+
+def test_a_time_limit_starts_only_the_cells_that_can_finish_within_it(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setitem(definitions.EXPERIMENTS, "table2", pursuit_only(definitions.table2))
+    argv = ["table2", "--out", str(tmp_path / "results"), *TINY, "--budget-minutes", "0.5"]
+    cell = definitions.EXPERIMENTS["table2"](1, 0.5).cells[0]
+    need = grid.wall_minutes_needed(grid.status(tmp_path / "results", cell), jobs=2)
+    assert need == pytest.approx(0.5 / grid.CPU_SHARE_ESTIMATE + grid.EVAL_MARGIN_MIN)
+    cli.main([*argv, "--time-limit", f"{need * 0.9:g}"])
+    printed = capsys.readouterr().out
+    assert "start " not in printed and printed.count("later ") == 2
+    assert "2 cell(s) not started within --time-limit" in printed
+    cli.main([*argv, "--time-limit", f"{need * 1.1:g}"])
+    printed = capsys.readouterr().out
+    assert printed.count("done ") == 2 and "later " not in printed
 
 
 def test_a_cell_held_by_a_live_process_is_not_started_twice(tmp_path):

@@ -3,7 +3,8 @@
 Every call first reports the cells that are finished, then runs the rest ``--jobs`` at a time
 (each a ``madrl_fast.train`` process with one thread), then writes ``OUT/NAME.json``,
 ``OUT/NAME.md`` and, for a figure, ``OUT/NAME.png``.  Killed, it resumes where it was on the
-next call with the same arguments.  ``--report-only`` writes the files from what has finished;
+next call with the same arguments; ``--time-limit`` starts only the cells that can finish
+within it.  ``--report-only`` writes the files from what has finished;
 ``--refresh-baselines`` replays the heuristic and random columns of finished cells
 (:mod:`madrl_fast.experiments.baselines`) and reports, training nothing.
 """
@@ -97,6 +98,15 @@ def build_parser() -> argparse.ArgumentParser:
         "lists them) contains one of these strings, those matching S1 first (default: all)",
     )
     parser.add_argument(
+        "--time-limit",
+        type=float,
+        default=None,
+        metavar="MINUTES",
+        help="start only the cells expected to finish within MINUTES of wall time (their "
+        "budget at one core each, plus the evaluation); the rest wait for a later call "
+        "(default: no limit)",
+    )
+    parser.add_argument(
         "--dry-run", action="store_true", help="list the cells and the CPU time they need"
     )
     parser.add_argument(
@@ -120,6 +130,8 @@ def main(argv: list[str] | None = None) -> dict | None:
         parser.error(f"--jobs: expected a positive integer, got {args.jobs}")
     if args.budget_minutes is not None and not args.budget_minutes > 0:
         parser.error(f"--budget-minutes: expected a positive number, got {args.budget_minutes}")
+    if args.time_limit is not None and not args.time_limit > 0:
+        parser.error(f"--time-limit: expected a positive number of minutes, got {args.time_limit}")
     exp = EXPERIMENTS[args.name](args.seeds, args.budget_minutes)
     if args.tasks is not None:
         known = sorted({c.env for c in exp.cells})
@@ -172,9 +184,12 @@ def main(argv: list[str] | None = None) -> dict | None:
                 now = new["heuristic"]["mean_return"] if new["heuristic"] else None
                 print(f"refreshed {s.cell.key}: heuristic {was} -> {now}")
     elif not args.report_only:
-        outcome = grid.run(statuses, args.out, args.jobs, extra)
+        outcome = grid.run(statuses, args.out, args.jobs, extra, time_limit_min=args.time_limit)
         for key, code, log in outcome["failed"]:
             print(f"failed: {key} (exit {code}), log {log}", file=sys.stderr)
+        if outcome["deferred"]:
+            print(f"{len(outcome['deferred'])} cell(s) not started within --time-limit: run the "
+                  "same command again to go on")  # fmt: skip
     # The report covers every seed finished under OUT, also those of calls with more --seeds.
     shown = max(args.seeds, grid.seeds_on_disk(args.out))
     if shown != args.seeds:

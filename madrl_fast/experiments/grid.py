@@ -231,24 +231,57 @@ def dry_run_lines(statuses: list[CellStatus], jobs: int) -> list[str]:
     return lines
 
 
+EVAL_MARGIN_MIN = 3.0  # wall minutes a cell's final evaluation and start-up may take
+CPU_SHARE_ESTIMATE = 0.9  # a cell's CPU time over wall time with a core of its own
+
+
+def wall_minutes_needed(s: CellStatus, jobs: int) -> float:
+    """An estimate of the wall minutes ``s`` still needs: its CPU budget at the share of a core
+    each of ``jobs`` cells gets, plus the final evaluation."""
+    cores = os.cpu_count() or 1
+    share = CPU_SHARE_ESTIMATE * min(1.0, cores / jobs)
+    return s.minutes_left / share + EVAL_MARGIN_MIN
+
+
+def _next_that_fits(
+    pending: list[CellStatus], jobs: int, deadline: float | None
+) -> CellStatus | None:
+    """Takes the first pending cell that can finish before ``deadline`` (``time.monotonic``
+    seconds; None: the first); those that cannot stay pending."""
+    for s in pending:
+        if deadline is None or time.monotonic() + 60 * wall_minutes_needed(s, jobs) <= deadline:
+            pending.remove(s)
+            return s
+    return None
+
+
 def run(
     statuses: list[CellStatus],
     out: Path,
     jobs: int,
     extra: tuple[tuple[str, str], ...] = (),
     poll_s: float = 0.5,
+    time_limit_min: float | None = None,
 ) -> dict[str, Any]:
-    """Runs every cell that is not done, ``jobs`` at a time; returns ``{"ran", "failed"}``
-    (``failed``: ``[(key, exit status, log path)]``)."""
+    """Runs every cell that is not done, ``jobs`` at a time; returns ``{"ran", "failed",
+    "deferred"}`` (``failed``: ``[(key, exit status, log path)]``).
+
+    With ``time_limit_min``, a cell starts only if it is expected to finish within that many
+    wall minutes of the call (``wall_minutes_needed``); the others are ``deferred``, left for a
+    later call, so that a grid given a sitting's time ends no cell half-trained (a running
+    cell is never cut)."""
     pending = [s for s in statuses if s.state != "done"]
     running: list[tuple[CellStatus, subprocess.Popen, Any, float]] = []
     ran: list[str] = []
     failed: list[tuple[str, int, str]] = []
+    deadline = None if time_limit_min is None else time.monotonic() + 60 * time_limit_min
     env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
     try:
         while pending or running:
             while pending and len(running) < jobs:
-                s = pending.pop(0)
+                s = _next_that_fits(pending, jobs, deadline)
+                if s is None:
+                    break
                 if not take_lock(s.run_dir):
                     print(f"busy   {s.cell.key} (another grid process runs it)", flush=True)
                     continue
@@ -262,6 +295,8 @@ def run(
                 print(f"start  {s.cell.key} ({s.state}, {s.minutes_left:.1f} min)", flush=True)
                 child = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
                 running.append((s, child, log, time.perf_counter()))
+            if not running:  # what is pending cannot finish within the time limit
+                break
             time.sleep(poll_s)
             for item in list(running):
                 s, child, log, started = item
@@ -297,4 +332,7 @@ def run(
         for s, _, log, _ in running:
             log.close()
             release_lock(s.run_dir)
-    return {"ran": ran, "failed": failed}
+    for s in pending:
+        need = wall_minutes_needed(s, jobs)
+        print(f"later  {s.cell.key} (needs about {need:.0f} min: past --time-limit)", flush=True)
+    return {"ran": ran, "failed": failed, "deferred": [s.cell.key for s in pending]}
