@@ -1,79 +1,72 @@
 """PS-TRPO is unchanged by the runner/learner split: short fixed-seed runs of every scheme with
 MLP and GRU policies reproduce the final parameters, every metrics row and the evaluation
-returns recorded with the trainer before the split (``tests/data/trpo_regression.json``,
-recorded at commit 823f682 with one torch thread)."""
+returns of the trainer before the split (``tests/data/trpo_regression.json``, recorded by
+``tests/data/record_trpo_regression.py`` with the trainer of commit 823f682).
+
+Each run is a process of its own (``tests/data/trpo_regression_child.py``) with pinned
+numerics: ATen's scalar kernels and MKL's compatible code path, one thread.  Without them the
+SIMD width and MKL's per-CPU kernels round differently, and three TRPO iterations (conjugate
+gradient, line search) grow that to a 1e-4..1e-2 relative difference between two x86 CPUs; with
+them the reference holds across machines.  (It was first recorded without them on another
+machine, and re-recorded so on 2026-12-17, from the same commit's trainer.)
+"""
 
 from __future__ import annotations
 
 import json
 import math
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 
-from madrl_fast import train
-from madrl_fast.algos.trpo import TRPOConfig
-from madrl_fast.nets import flat_params
-from madrl_fast.runner import RunConfig
-from madrl_fast.runner.metrics import read_metrics
-
-REFERENCE = json.loads((Path(__file__).parent / "data" / "trpo_regression.json").read_text())
-TINY_ENV = dict(x_size=6, y_size=6, n_pursuers=2, n_evaders=2, max_cycles=5, obs_range=3)
-TINY_WATERWORLD = dict(n_pursuers=2, n_evaders=2, n_poison=2, n_coop=1, n_sensors=4, max_cycles=5)
-TIMING = {"wall_time_s", "agent_steps_per_s", "sample_agent_steps_per_s"}
-
-
-def fingerprint(vector: np.ndarray) -> dict:
-    """Sums and four fixed random projections of the parameter vector."""
-    v = np.asarray(vector, np.float64)
-    projections = np.random.default_rng(12345).standard_normal((4, v.size))
-    return {"n": v.size, "sum": v.sum(), "abs_sum": np.abs(v).sum(), "projections": projections @ v}
+DATA = Path(__file__).parent / "data"
+REFERENCE = json.loads((DATA / "trpo_regression.json").read_text())
+PINNED_NUMERICS = {
+    "ATEN_CPU_CAPABILITY": "default",
+    "MKL_CBWR": "COMPATIBLE",
+    "OPENBLAS_CORETYPE": "Prescott",
+    "OMP_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+}
 
 
 def close(a: float, b: float) -> bool:
     return math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-7)
 
 
+def run_case(case: str, run_dir: Path) -> dict:
+    """The child's fingerprint of ``case``, trained with this checkout's trainer."""
+    root = Path(__file__).resolve().parent.parent
+    env = {**os.environ, **PINNED_NUMERICS, "PYTHONPATH": str(root)}
+    done = subprocess.run(
+        [sys.executable, str(DATA / "trpo_regression_child.py"), case, str(run_dir)],
+        env=env, cwd=root, capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
 @pytest.mark.parametrize("case", sorted(REFERENCE))
-def test_short_run_matches_the_pre_split_trainer(case, tmp_path, capsys):
-    env, scheme, policy, baseline = case.split("-")
-    run = RunConfig(
-        env=env,
-        env_options=dict(TINY_ENV if env == "pursuit" else TINY_WATERWORLD),
-        num_envs=3,
-        iterations=3,
-        eval_episodes=3,
-        log_every=1000,
-        progress=False,
-        torch_threads=1,
-        seed=5,
-        env_reset_every=2,
-        run_dir=str(tmp_path / "run"),
-    )
-    learner = TRPOConfig(
-        scheme=scheme, policy=policy, baseline=baseline, batch_size=24, hidden=(16,)
-    )
-    result = train.train(run, learner)
-    capsys.readouterr()
-    expected = REFERENCE[case]
+def test_short_run_matches_the_pre_split_trainer(case, tmp_path):
+    got, expected = run_case(case, tmp_path / "run"), REFERENCE[case]
 
-    got = fingerprint(flat_params(train.load_run(tmp_path / "run")["policy"]).numpy())
     want = expected["params"]
-    assert got["n"] == want["n"]
+    assert got["params"]["n"] == want["n"]
     for key in ("sum", "abs_sum"):
-        assert close(got[key], want[key]), (key, got[key], want[key])
-    assert all(close(g, w) for g, w in zip(got["projections"], want["projections"], strict=True))
+        assert close(got["params"][key], want[key]), (key, got["params"][key], want[key])
+    pairs = zip(got["params"]["projections"], want["projections"], strict=True)
+    assert all(close(g, w) for g, w in pairs)
 
-    rows = read_metrics(tmp_path / "run" / "metrics.csv")
-    assert len(rows) == len(expected["metrics"])
-    for row, ref in zip(rows, expected["metrics"], strict=True):
-        assert set(row) - TIMING == set(ref)
+    assert len(got["metrics"]) == len(expected["metrics"])
+    for row, ref in zip(got["metrics"], expected["metrics"], strict=True):
+        assert set(row) == set(ref)
         for key, value in ref.items():
-            if isinstance(value, str):
+            if isinstance(value, str) or value is None:
                 assert row[key] == value, key
-            elif value is None:
-                assert math.isnan(row[key]), key
             else:
                 assert close(row[key], value), (key, row[key], value)
-    assert np.allclose(result["eval"]["returns"], expected["eval_returns"], rtol=1e-6, atol=1e-7)
+    assert np.allclose(got["eval_returns"], expected["eval_returns"], rtol=1e-6, atol=1e-7)
