@@ -256,24 +256,31 @@ def test_ddpg_reaches_the_probe_optimum(monkeypatch, tmp_path, capsys):
     assert result["eval"]["random"]["mean_return"] < 0
 
 
-def test_short_multiwalker_run_improves_the_return(tmp_path, capsys):
+def test_short_multiwalker_runs_improve_the_return(tmp_path, capsys):
     # 200-step episodes of 2 walkers; the untrained actor (mu ~ 0, the walkers crouched from
     # the reset step) falls after about 115 steps, the trained one learns to stay up.  Faster
-    # settings than the defaults (tau, actor lr, batch), for a 1 725-gradient-step run.
-    run, config = learner_configs(
-        DDPGConfig, env="multiwalker", env_options=dict(max_cycles=200), num_envs=8,
-        iterations=25, eval_episodes=8, eval_deterministic=True, progress=False,
-        run_dir=str(tmp_path / "run"), hidden=(64, 64), batch_size=128, actor_lr=1e-3,
-        tau=0.05, collect_steps=25, updates_per_step=3.0, learning_starts=1000,
-        noise="gaussian", noise_sigma=0.1, reward_scale=0.1,
-    )  # fmt: skip
-    trained = run_quiet((run, config), capsys)["eval"]["mean_return"]
-    # The same episodes with the untrained actor (the run's initialisation).
-    with run.make_env(8) as env:
-        torch.manual_seed(run.seed)
-        untrained = DDPGLearner(config, EnvSpec.of(env), run.seed).actor("deterministic")
-        before = evaluate_policy(env, untrained, 8, seed_for(run.seed, EVAL_SEED_KEY))
-    assert trained > before["mean_return"] + 15.0, (trained, before["mean_return"])
+    # settings than the defaults (tau, actor lr, batch), for 3 450-gradient-step runs.  One
+    # short DDPG run is a gamble (measured on seeds 0-3: after 25 iterations -89, -57, -2, -18
+    # against -43, -55, -43, -43 untrained; after 50: 1, -54, -1, -7), so the mean over three
+    # seeds is what must improve.
+    trained, untrained = [], []
+    for seed in (0, 1, 2):
+        run, config = learner_configs(
+            DDPGConfig, env="multiwalker", env_options=dict(max_cycles=200), num_envs=8,
+            iterations=50, eval_episodes=8, eval_deterministic=True, progress=False,
+            run_dir=str(tmp_path / f"run{seed}"), hidden=(64, 64), batch_size=128,
+            actor_lr=1e-3, tau=0.05, collect_steps=25, updates_per_step=3.0,
+            learning_starts=1000, noise="gaussian", noise_sigma=0.1, reward_scale=0.1,
+            seed=seed, torch_threads=1,
+        )  # fmt: skip
+        trained.append(run_quiet((run, config), capsys)["eval"]["mean_return"])
+        # The same episodes with the untrained actor (the run's initialisation).
+        with run.make_env(8) as env:
+            torch.manual_seed(run.seed)
+            actor = DDPGLearner(config, EnvSpec.of(env), run.seed).actor("deterministic")
+            before = evaluate_policy(env, actor, 8, seed_for(run.seed, EVAL_SEED_KEY))
+        untrained.append(before["mean_return"])
+    assert np.mean(trained) > np.mean(untrained) + 15.0, (trained, untrained)
 
 
 # ------------------------------------------------------------------------------------------------
