@@ -333,6 +333,10 @@ class GRUPolicy(_Policy):
     set (an episode starts there) see a zero state and a zero previous-action encoding instead.
     """
 
+    index_groups = 1
+    """Discrete previous actions come as this many indices per row (a joint action of several
+    agents: ``Discrete(groups * n)`` read as ``groups`` one-hots of ``n`` side by side)."""
+
     def __init__(
         self,
         obs_dim: int,
@@ -365,17 +369,22 @@ class GRUPolicy(_Policy):
         """Previous action as ``[*batch, action_enc_dim]``, zero on reset rows."""
         ref = next(self.parameters())
         if self.discrete:
+            groups = self.index_groups
+            shape = tuple(batch) if groups == 1 else (*batch, groups)
             idx = torch.as_tensor(prev_action, device=ref.device)
-            if idx.shape != batch or idx.is_floating_point():
+            if idx.shape != shape or idx.is_floating_point():
+                per_agent = "" if groups == 1 else " (one per agent of the joint action)"
                 raise ValueError(
-                    f"prev_action must be integer indices of shape {tuple(batch)}, "
+                    f"prev_action must be integer indices of shape {shape}{per_agent}, "
                     f"got {idx.dtype} {tuple(idx.shape)}"
                 )
             # Reset rows may hold a placeholder index; map it to 0 before one_hot sees it.
-            idx = torch.where(reset, 0, idx.long())
+            idx = torch.where(reset if groups == 1 else reset.unsqueeze(-1), 0, idx.long())
             # A comparison, not one_hot: one_hot checks index values, which vmap cannot batch.
-            classes = torch.arange(self.action_enc_dim, device=ref.device)
+            classes = torch.arange(self.action_enc_dim // groups, device=ref.device)
             enc = (idx.unsqueeze(-1) == classes).to(ref.dtype)
+            if groups > 1:  # the groups' one-hots side by side
+                enc = enc.flatten(-2)
         else:
             enc = torch.as_tensor(prev_action, dtype=ref.dtype, device=ref.device)
             if enc.shape != (*batch, self.action_enc_dim):

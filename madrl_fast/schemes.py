@@ -274,8 +274,8 @@ class JointActionGRU(GRUPolicy):
     whose head is the wide action space and whose input action is the joint previous action.
 
     For a Box task that is the concatenated vector (the parent's encoding of the wide Box); for
-    a Discrete one, every agent's previous index as its own one-hot, side by side (the parent
-    would read one index of ``Discrete(A * n)``).
+    a Discrete one, every agent's previous index as its own one-hot, side by side
+    (``index_groups``: one index per agent, not one index of ``Discrete(A * n)``).
     """
 
     def __init__(
@@ -286,22 +286,7 @@ class JointActionGRU(GRUPolicy):
         **kw: Any,
     ):
         super().__init__(obs_dim, wide_action_space(action_space, n_agents), **kw)
-        self.n_agents = n_agents
-
-    def _encode_action(self, prev_action: Any, batch: torch.Size, reset: Tensor) -> Tensor:
-        if not self.discrete:
-            return super()._encode_action(prev_action, batch, reset)
-        ref = next(self.parameters())
-        idx = torch.as_tensor(prev_action, device=ref.device)
-        if idx.shape != (*batch, self.n_agents) or idx.is_floating_point():
-            raise ValueError(
-                f"prev_action must be integer indices of shape {(*batch, self.n_agents)} (one "
-                f"per agent), got {idx.dtype} {tuple(idx.shape)}"
-            )
-        idx = torch.where(reset.unsqueeze(-1), 0, idx.long())  # placeholders on reset rows
-        classes = torch.arange(self.action_enc_dim // self.n_agents, device=ref.device)
-        enc = (idx.unsqueeze(-1) == classes).to(ref.dtype).flatten(-2)  # [*batch, A * n]
-        return torch.where(reset.unsqueeze(-1), 0.0, enc)
+        self.index_groups = n_agents
 
 
 class CentralizedPolicy(SchemePolicy):

@@ -106,7 +106,8 @@ def has_run(directory: Path) -> bool:
 def status(out: Path, cell: Cell) -> CellStatus:
     """Where ``cell`` stands in ``out`` (reads the checkpoint's counters for a resume)."""
     directory = run_dir(out, cell)
-    if finished(directory) or (not has_run(directory) and archive.load(out, cell.key)):
+    recorded = archive.record_path(out, cell.key).exists()
+    if finished(directory) or (not has_run(directory) and recorded):
         return CellStatus(cell, directory, "done", 0.0)
     if (directory / "checkpoint.pt").exists():
         from madrl_fast.runner.loop import read_checkpoint
