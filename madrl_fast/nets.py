@@ -310,15 +310,70 @@ class CNNPolicy(_Policy):
         return self.head.tensors(self.torso(self.conv(images).reshape(*batch, -1)))
 
 
-def _gru_cell(cell: nn.GRUCell, x: Tensor, h: Tensor) -> Tensor:
-    """``cell(x, h)`` written out from its weights (the standard GRU update, r/z/n gate order).
+class _StackSteps(torch.autograd.Function):
+    """``torch.stack(steps)`` along a new leading time axis, whose backward is one unbind.
+
+    Autograd's own stack backward takes the T gradients with T ``select`` calls; a second
+    backward (TRPO's Fisher-vector products differentiate the gradient again) turns every one
+    of them into a zero tensor the size of the whole sequence plus a copy, which is quadratic
+    in T: at the concurrent scheme's 1 500-step rollouts it was most of an iteration's time.
+    Here each direction is the other's single op, at every order of differentiation.
+    """
+
+    generate_vmap_rule = True  # the concurrent scheme calls this inside torch.func.vmap
+
+    @staticmethod
+    def forward(*steps: Tensor) -> Tensor:
+        return torch.stack(steps)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple[Tensor, ...], output: Tensor) -> None:
+        pass
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, ...]:
+        return _UnbindSteps.apply(grad)
+
+
+class _UnbindSteps(torch.autograd.Function):
+    """``sequence.unbind(0)`` whose backward is one stack (see ``_StackSteps``)."""
+
+    generate_vmap_rule = True
+
+    @staticmethod
+    def forward(sequence: Tensor) -> tuple[Tensor, ...]:
+        return sequence.unbind(0)
+
+    @staticmethod
+    def setup_context(ctx: Any, inputs: tuple[Tensor], output: tuple[Tensor, ...]) -> None:
+        pass
+
+    @staticmethod
+    def backward(ctx: Any, *grads: Tensor) -> Tensor:
+        return _StackSteps.apply(*grads)
+
+
+def _unbind_steps(sequence: Tensor) -> tuple[Tensor, ...]:
+    # Without grad (the rollouts' one-step sequences) the plain op: a custom Function under
+    # vmap costs more per call than the whole step.
+    return _UnbindSteps.apply(sequence) if torch.is_grad_enabled() else sequence.unbind(0)
+
+
+def _stack_steps(steps: list[Tensor]) -> Tensor:
+    return _StackSteps.apply(*steps) if torch.is_grad_enabled() else torch.stack(steps)
+
+
+def _gru_update(cell: nn.GRUCell, input_gates: Tensor, h: Tensor) -> Tensor:
+    """``cell(x, h)`` written out from its weights (the standard GRU update, r/z/n gate order),
+    given the input's gate pre-activations ``input_gates = linear(x, weight_ih, bias_ih)``.
 
     The fused ``gru_cell`` kernel has no vmap batching rule, so the concurrent scheme's
     per-agent weights would fall back to a slow per-agent loop; these few ops batch natively.
+    Taking the input gates precomputed lets ``GRUPolicy.sequence`` project every step's input
+    in one matmul outside its loop over time, which then holds only the recurrent part.
     """
-    gi = nn.functional.linear(x, cell.weight_ih, cell.bias_ih)  # [N, 3 * hidden]
-    gh = nn.functional.linear(h, cell.weight_hh, cell.bias_hh)
-    i_r, i_z, i_n = gi.chunk(3, dim=-1)
+    gh = nn.functional.linear(h, cell.weight_hh, cell.bias_hh)  # [..., 3 * hidden]
+    i_r, i_z, i_n = input_gates.chunk(3, dim=-1)
     h_r, h_z, h_n = gh.chunk(3, dim=-1)
     reset = torch.sigmoid(i_r + h_r)
     update = torch.sigmoid(i_z + h_z)
@@ -395,6 +450,33 @@ class GRUPolicy(_Policy):
         # where, not multiply: a NaN placeholder on a reset row must not leak through.
         return torch.where(reset.unsqueeze(-1), 0.0, enc)
 
+    def _reset_rows(
+        self, reset_mask: Tensor | Any | None, batch: torch.Size, device: torch.device
+    ) -> Tensor:
+        """``reset_mask`` as a bool tensor of shape ``batch`` (all False when None)."""
+        if reset_mask is None:
+            return torch.zeros(batch, dtype=torch.bool, device=device)
+        reset = torch.as_tensor(reset_mask, dtype=torch.bool, device=device)
+        try:  # a per-env mask [num_envs, 1] may broadcast over agents
+            return reset.expand(batch)
+        except RuntimeError:
+            raise ValueError(
+                f"reset_mask of shape {tuple(reset.shape)} does not broadcast "
+                f"to the batch shape {tuple(batch)}"
+            ) from None
+
+    def _input_gates(self, obs: Tensor, prev_action: Tensor | Any, reset: Tensor) -> Tensor:
+        """The GRU's input gate pre-activations ``[*batch, 3 * hidden]`` from ``obs[*batch,
+        obs_dim]`` and the previous action: the part of a step that does not need the state."""
+        x = torch.cat([obs, self._encode_action(prev_action, obs.shape[:-1], reset)], dim=-1)
+        return nn.functional.linear(self.features(x), self.cell.weight_ih, self.cell.bias_ih)
+
+    def _check_state(self, state: Tensor, batch: torch.Size) -> None:
+        if tuple(state.shape) != (*batch, self.hidden_size):
+            raise ValueError(
+                f"state must have shape {(*batch, self.hidden_size)}, got {tuple(state.shape)}"
+            )
+
     def _advance(
         self,
         obs: Tensor | Any,
@@ -405,26 +487,10 @@ class GRUPolicy(_Policy):
         """One GRU update; returns the new hidden state ``[*batch, hidden_size]``."""
         obs = self._as_obs(obs, (self.obs_dim,))
         batch = obs.shape[:-1]
-        if tuple(state.shape) != (*batch, self.hidden_size):
-            raise ValueError(
-                f"state must have shape {(*batch, self.hidden_size)}, got {tuple(state.shape)}"
-            )
-        if reset_mask is None:
-            reset = torch.zeros(batch, dtype=torch.bool, device=obs.device)
-        else:
-            reset = torch.as_tensor(reset_mask, dtype=torch.bool, device=obs.device)
-            try:  # a per-env mask [num_envs, 1] may broadcast over agents
-                reset = reset.expand(batch)
-            except RuntimeError:
-                raise ValueError(
-                    f"reset_mask of shape {tuple(reset.shape)} does not broadcast "
-                    f"to the batch shape {tuple(batch)}"
-                ) from None
+        self._check_state(state, batch)
+        reset = self._reset_rows(reset_mask, batch, obs.device)
         state = torch.where(reset.unsqueeze(-1), 0.0, state)
-        x = torch.cat([obs, self._encode_action(prev_action, batch, reset)], dim=-1)
-        x = self.features(x).reshape(-1, self.cell.input_size)  # GRUCell wants [N, in]
-        h = _gru_cell(self.cell, x, state.reshape(-1, self.hidden_size))  # [N, hidden]
-        return h.reshape(*batch, self.hidden_size)
+        return _gru_update(self.cell, self._input_gates(obs, prev_action, reset), state)
 
     def step(
         self, obs: Tensor, prev_action: Tensor, state: Tensor, reset_mask: Tensor | None = None
@@ -473,18 +539,25 @@ class GRUPolicy(_Policy):
         """Unrolls over ``obs[T, *batch, obs_dim]``; returns a distribution over ``[T, *batch]``."""
         # prev_actions: [T, *batch] (Discrete) or [T, *batch, act_dim]; starts: [T, *batch] bool;
         # initial_state: [*batch, hidden] (the state before step 0, ignored where starts[0]).
-        length = len(obs)
+        obs = self._as_obs(obs, (self.obs_dim,))
+        length, batch = len(obs), obs.shape[1:-1]
         if len(prev_actions) != length or len(starts) != length:
             raise ValueError(
                 f"obs, prev_actions and starts need the same length T; got "
                 f"{length}, {len(prev_actions)}, {len(starts)}"
             )
+        self._check_state(initial_state, batch)
+        starts = self._reset_rows(starts, obs.shape[:-1], obs.device)
+        # Every step's input, features and input gates at once; the loop keeps the recurrence.
+        input_gates = self._input_gates(obs, prev_actions, starts)  # [T, *batch, 3 * hidden]
+        keep = ~starts.unsqueeze(-1)  # where, not multiply: a NaN state must not leak through
         h = initial_state
         states = []
-        for t in range(length):  # T is short (<= horizon); a Python loop keeps this readable
-            h = self._advance(obs[t], prev_actions[t], h, starts[t])
+        # Not input_gates[t] and torch.stack: their (second) backward is quadratic in T.
+        for gates_t, keep_t in zip(_unbind_steps(input_gates), keep.unbind(0), strict=True):
+            h = _gru_update(self.cell, gates_t, torch.where(keep_t, h, 0.0))
             states.append(h)
-        dist = self.head(torch.stack(states))  # head over [T, *batch, hidden]
+        dist = self.head(_stack_steps(states))  # head over [T, *batch, hidden]
         return (dist, h) if return_state else dist
 
 

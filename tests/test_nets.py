@@ -188,6 +188,51 @@ def test_gru_reset_cuts_dependence_on_the_past(space: gym.spaces.Space) -> None:
     torch.testing.assert_close(a[cut:], b[cut:], rtol=0, atol=0)
 
 
+def _reference_unroll(policy: GRUPolicy, obs, prev, starts, h0) -> torch.Tensor:
+    """The GRU unrolled with ``nn.GRUCell`` itself, per step, stacked by ``torch.stack``."""
+    states, h = [], h0
+    for t in range(len(obs)):
+        if policy.discrete:
+            enc = torch.nn.functional.one_hot(prev[t], policy.action_enc_dim).to(obs.dtype)
+        else:
+            enc = prev[t]
+        enc = torch.where(starts[t, :, None], 0.0, enc)
+        x = policy.features(torch.cat([obs[t], enc], dim=-1))
+        h = policy.cell(x, torch.where(starts[t, :, None], 0.0, h))
+        states.append(h)
+    return torch.stack(states)
+
+
+@pytest.mark.parametrize("space", [DISCRETE, BOX], ids=["discrete", "box"])
+def test_gru_sequence_second_derivatives_match_a_plain_unroll(space: gym.spaces.Space) -> None:
+    # sequence() batches the input path over time and stacks/unbinds with its own autograd
+    # Functions (second backward linear in T); TRPO's Fisher-vector products differentiate it
+    # twice, so the gradient and a Hessian-vector product must equal a plain unroll's.
+    policy = GRUPolicy(6, space, feature_hidden=(8,)).double()
+    steps, batch = 7, 3
+    obs, prev = _gru_inputs(space, steps, batch)
+    obs = obs.double()
+    prev = prev if policy.discrete else prev.double()
+    starts = torch.rand(steps, batch) < 0.3
+    h0 = torch.randn(batch, 32, dtype=torch.float64)
+    actions = policy.sequence(obs, prev, starts, h0).sample()
+    params = list(policy.parameters())
+    vector = [torch.randn_like(p) for p in params]
+
+    def derivatives(log_prob: torch.Tensor) -> list[torch.Tensor]:
+        grads = torch.autograd.grad(log_prob.sum(), params, create_graph=True)
+        dot = sum((g * v).sum() for g, v in zip(grads, vector, strict=True))
+        return [g.detach() for g in grads] + list(torch.autograd.grad(dot, params))
+
+    got = derivatives(policy.sequence(obs, prev, starts, h0).log_prob(actions))
+    want = derivatives(
+        policy.head(_reference_unroll(policy, obs, prev, starts, h0)).log_prob(actions)
+    )
+    for g, w in zip(got, want, strict=True):
+        torch.testing.assert_close(g, w, rtol=1e-10, atol=1e-12)
+    assert any(w.abs().sum() > 0 for w in want[len(params) :])  # the check is not vacuous
+
+
 def test_gru_rollout_api() -> None:
     policy = GRUPolicy(6, DISCRETE, feature_hidden=())
     state = policy.initial_state((4, 3))

@@ -70,6 +70,40 @@ def test_concurrent_gru_matches_per_agent_sequences():
         torch.testing.assert_close(h[:, j], h_j)
 
 
+def test_concurrent_gru_second_derivatives_match_per_agent_sequences():
+    # The stacked weights run under vmap (with the GRU's own stack/unbind autograd Functions):
+    # gradient and Hessian-vector product must equal each agent's own network's.
+    torch.manual_seed(3)
+    bases = [make_policy("gru", OBS, DISCRETE, feature_hidden=(8,)).double() for _ in range(2)]
+    policy = ConcurrentPolicy(bases, OBS.shape)
+    T, E = 6, 3
+    obs = torch.randn(T, E, 2, 5, dtype=torch.float64)
+    prev = torch.randint(0, 4, (T, E, 2))
+    starts = torch.rand(T, E, 2) < 0.3
+    h0 = torch.randn(E, 2, 32, dtype=torch.float64)
+    actions = torch.randint(0, 4, (T, E, 2))
+    stacked = dict(policy.stacked.items())
+    vector = {name: torch.randn_like(p) for name, p in stacked.items()}
+
+    log_prob = policy(obs, prev, starts, h0).log_prob(actions).sum()
+    grads = torch.autograd.grad(log_prob, list(stacked.values()), create_graph=True)
+    dot = sum((g * vector[name]).sum() for g, name in zip(grads, stacked, strict=True))
+    hvp = dict(zip(stacked, torch.autograd.grad(dot, list(stacked.values())), strict=True))
+    grads = dict(zip(stacked, grads, strict=True))
+    for j, base in enumerate(bases):
+        named = {name.replace(".", "__"): p for name, p in base.named_parameters()}
+        d_j = base(obs[:, :, j], prev[:, :, j], starts[:, :, j], h0[:, j])
+        g_j = torch.autograd.grad(
+            d_j.log_prob(actions[:, :, j]).sum(), list(named.values()), create_graph=True
+        )
+        dot_j = sum((g * vector[name][j]).sum() for g, name in zip(g_j, named, strict=True))
+        hvp_j = torch.autograd.grad(dot_j, list(named.values()))
+        for name, g, h in zip(named, g_j, hvp_j, strict=True):
+            torch.testing.assert_close(grads[name][j], g, rtol=1e-10, atol=1e-12)
+            torch.testing.assert_close(hvp[name][j], h, rtol=1e-10, atol=1e-12)
+    assert any(h.abs().sum() > 0 for h in hvp.values())
+
+
 @pytest.mark.parametrize("action_space", [DISCRETE, BOX])
 def test_centralized_policy_factors_over_agents(action_space):
     torch.manual_seed(2)

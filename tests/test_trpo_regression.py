@@ -9,6 +9,14 @@ SIMD width and MKL's per-CPU kernels round differently, and three TRPO iteration
 gradient, line search) grow that to a 1e-4..1e-2 relative difference between two x86 CPUs; with
 them the reference holds across machines.  (It was first recorded without them on another
 machine, and re-recorded so on 2026-12-17, from the same commit's trainer.)
+
+The four GRU cases were re-recorded once more, with this checkout's trainer, when
+``GRUPolicy.sequence`` began to compute every step's input path in one batched matmul
+(2026-12-17): that sums the weight gradients in another order, which changes float32 rounding,
+and three TRPO iterations grow it to ~1e-4.  The new sequence's gradient and Hessian-vector
+products equal a plain per-step unroll's to 1e-10 in float64 (``tests/test_nets.py``), so the
+pre-split behaviour is still what these cases pin, up to that rounding; the MLP cases remain the
+pre-split trainer's own numbers.
 """
 
 from __future__ import annotations
