@@ -105,6 +105,19 @@ def test_fig2_sharing_ahead_and_the_best_architecture():
     assert verdicts(fig2_data(values))[1] == ("Pursuit", False)
     # ... by 0.5, and the winner's lead (3.5 vs 3.0) is what the verdict rests on: within noise
     assert findings.check(fig2_data(values))[1]["clear"] is False
+    # the MLP far ahead in the concurrent scheme: the claim fails beyond noise, although the
+    # shared scheme's GRU lead (5 vs 4, 2 s.e. 2.83) that holds is within it
+    values[("pursuit", "concurrent", "mlp")] = 9.0
+    gru_best = findings.check(fig2_data(values))[1]
+    assert (gru_best["holds"], gru_best["clear"]) == (False, True)
+    # ... and the GRU behind the CNN, with the MLP's lead over the CNN within noise: what
+    # counts is the winner against the GRU (9 vs 3), not against the runner-up (9 vs 8.5)
+    values[("pursuit", "concurrent", "cnn")] = 8.5
+    gru_best = findings.check(fig2_data(values))[1]
+    assert (gru_best["holds"], gru_best["clear"]) == (False, True)
+    # sharing: fails for the MLP beyond noise (concurrent 9 vs shared 4), holds for the GRU
+    sharing = findings.check(fig2_data(values))[0]
+    assert (sharing["holds"], sharing["clear"]) == (False, True)
 
 
 def test_fig2_compares_returns_less_the_random_policys():

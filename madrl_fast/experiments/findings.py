@@ -5,7 +5,10 @@ claim as the paper makes it, whether our numbers agree (None while a cell it nee
 finished seed), and the numbers behind the verdict.  A comparison of two means also says
 whether their gap is more than twice the standard error of the difference
 (``sqrt(se_a² + se_b²)``), and a verdict resting on any gap that is not (``clear`` False) is
-written "within noise": two seeds' noise could flip it.
+written "within noise": two seeds' noise could flip it.  A claim over several comparisons (Fig.
+2: every policy, every scheme) holds when each of them does, and then rests on all their gaps;
+it fails when one of them fails, and then rests on the failing ones: it is beyond noise when at
+least one of those is.
 
 Fig. 2 compares returns normalised by the random policy's (as the figure draws them); the
 other experiments compare the global returns as reported.
@@ -28,8 +31,9 @@ class Finding:
     """True or False on our numbers; None while a cell the claim needs is unfinished."""
     detail: str
     clear: bool | None = None
-    """Whether every gap the verdict compares is more than 2 s.e. of the gap (None while
-    undecided)."""
+    """Whether the verdict is beyond noise (None while undecided): every gap it rests on is
+    more than 2 s.e. of the gap, or for a failed claim over several comparisons, one of the
+    failing ones is (module docstring)."""
 
     def as_dict(self) -> dict[str, Any]:
         return {
@@ -79,6 +83,15 @@ def _groups(data: dict[str, Any], **labels: str) -> list[dict[str, Any]]:
 
 def _tasks(data: dict[str, Any]) -> list[str]:
     return list(dict.fromkeys(g["labels"]["task"] for g in data["groups"]))
+
+
+def _verdict(comparisons: list[tuple[bool, bool]]) -> tuple[bool, bool]:
+    """``(holds, clear)`` of a claim made of ``(holds, beyond noise)`` comparisons: it holds
+    when all hold, and is clear when all are, or (failing) when one failing comparison is."""
+    holds = all(h for h, _ in comparisons)
+    if holds:
+        return True, all(c for _, c in comparisons)
+    return False, any(c for h, c in comparisons if not h)
 
 
 def _ranking(named: dict[str, _Value]) -> str:
@@ -166,20 +179,21 @@ def fig2(data: dict[str, Any]) -> list[Finding]:
         if missing:
             out.append(Finding(claim, None, _unfinished(missing)))
         else:
-            holds, clear, parts = True, True, []
+            comparisons, parts = [], []
             for policy in policies:
                 ran = {s: norm[(s, policy)] for s in SCHEMES if (s, policy) in norm}
                 if "shared" not in ran or len(ran) < 2:
                     continue
                 best_other = max((s for s in ran if s != "shared"), key=lambda s: ran[s].mean)
-                holds &= ran["shared"].mean > ran[best_other].mean
-                clear &= _beyond(ran["shared"], ran[best_other])
+                shared, other = ran["shared"], ran[best_other]
+                comparisons.append((shared.mean > other.mean, _beyond(shared, other)))
                 parts.append(
                     f"{policy.upper()}: " + _ranking(ran)
                     + f" (shared vs {best_other}: {_margin(ran['shared'], ran[best_other])})"
                 )  # fmt: skip
             detail = "; ".join(parts) or "no policy ran under two schemes"
-            out.append(Finding(claim, holds if parts else None, detail, clear if parts else None))
+            holds, clear = _verdict(comparisons) if parts else (None, None)
+            out.append(Finding(claim, holds, detail, clear))
 
         best = FIG2_BEST_POLICY.get(task)
         if best is None:
@@ -188,17 +202,19 @@ def fig2(data: dict[str, Any]) -> list[Finding]:
         if missing:
             out.append(Finding(claim, None, _unfinished(missing)))
             continue
-        holds, clear, parts = True, True, []
+        comparisons, parts = [], []
         for scheme in SCHEMES:
             ran = {p.upper(): norm[(scheme, p)] for p in policies if (scheme, p) in norm}
             if best.upper() not in ran or len(ran) < 2:
                 continue
             first, second = sorted(ran, key=lambda p: ran[p].mean, reverse=True)[:2]
-            holds &= first == best.upper()
-            clear &= _beyond(ran[first], ran[second])
+            # the best's lead over the runner-up, or the winner's lead over the paper's best
+            behind = second if first == best.upper() else best.upper()
+            comparisons.append((first == best.upper(), _beyond(ran[first], ran[behind])))
             parts.append(f"{scheme}: " + _ranking(ran))
         detail = "; ".join(parts) or "no scheme ran two policies"
-        out.append(Finding(claim, holds if parts else None, detail, clear if parts else None))
+        holds, clear = _verdict(comparisons) if parts else (None, None)
+        out.append(Finding(claim, holds, detail, clear))
     return out
 
 
