@@ -17,7 +17,10 @@ def test_the_bench_splits_the_overhead_and_compares_with_plain_runs(capsys):
     # The 11th iteration starts with the first trial evaluation (10 iterations a trial), which
     # is replayed on one wide env with the same score (the bench raises otherwise).
     assert "round 1: curriculum" in out and "1 trial evaluations" in out and "same scores" in out
-    assert 0 < result["evaluation"] < 1 and 0 < result["evaluation_one_env"] < 1
+    # Fractions of the trial's plain work; on so tiny a batch an evaluation may outlast it, so
+    # only their sign and finiteness are the test's (their size is the bench's to show).
+    for key in ("evaluation", "evaluation_one_env"):
+        assert 0 < result[key] and math.isfinite(result[key]), key
     assert result["overhead"] == result["bookkeeping"] + result["evaluation"]
     assert math.isfinite(result["overhead_vs_plain_runs"])
     without = result["overhead_vs_plain_runs_without_evaluations"]
