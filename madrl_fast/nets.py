@@ -550,12 +550,12 @@ class GRUPolicy(_Policy):
         starts = self._reset_rows(starts, obs.shape[:-1], obs.device)
         # Every step's input, features and input gates at once; the loop keeps the recurrence.
         input_gates = self._input_gates(obs, prev_actions, starts)  # [T, *batch, 3 * hidden]
-        keep = ~starts.unsqueeze(-1)  # where, not multiply: a NaN state must not leak through
         h = initial_state
         states = []
         # Not input_gates[t] and torch.stack: their (second) backward is quadratic in T.
-        for gates_t, keep_t in zip(_unbind_steps(input_gates), keep.unbind(0), strict=True):
-            h = _gru_update(self.cell, gates_t, torch.where(keep_t, h, 0.0))
+        steps = zip(_unbind_steps(input_gates), starts.unsqueeze(-1).unbind(0), strict=True)
+        for gates_t, start_t in steps:  # the state is zeroed where an episode starts (_advance)
+            h = _gru_update(self.cell, gates_t, torch.where(start_t, 0.0, h))
             states.append(h)
         dist = self.head(_stack_steps(states))  # head over [T, *batch, hidden]
         return (dist, h) if return_state else dist

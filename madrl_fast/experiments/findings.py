@@ -189,7 +189,7 @@ def fig2(data: dict[str, Any]) -> list[Finding]:
                 comparisons.append((shared.mean > other.mean, _beyond(shared, other)))
                 parts.append(
                     f"{policy.upper()}: " + _ranking(ran)
-                    + f" (shared vs {best_other}: {_margin(ran['shared'], ran[best_other])})"
+                    + f" (shared vs {best_other}: {_margin(shared, other)})"
                 )  # fmt: skip
             detail = "; ".join(parts) or "no policy ran under two schemes"
             holds, clear = _verdict(comparisons) if parts else (None, None)
