@@ -148,7 +148,9 @@ def test_grid_runs_skips_resumes_and_reports(tmp_path, monkeypatch, capsys):
         assert len(sessions) == 1 and 0 < sessions[0]["cpu_s"] and 0 < sessions[0]["wall_s"]
         assert 0 < seed["cpu_share"] == pytest.approx(sessions[0]["cpu_s"] / sessions[0]["wall_s"])
         assert seed["budget_clock"] == "cpu"  # the grid's cells count CPU time
-    assert md.count(" %)") == 2 and "wall-clock budget)" not in md.split("Global return")[0]
+    table = md.split("Global return")[0]
+    assert table.count(" %)") == 2 and "wall-clock budget)" not in table
+    assert table.count("(1 iteration, ") == 2  # what each seed's budget bought
 
     # A second call finds both cells finished and starts nothing.
     cli.main(argv)
@@ -403,11 +405,15 @@ def test_refresh_baselines_needs_a_finished_run(tmp_path):
         baselines.refresh(tmp_path)
 
 
-def test_a_wall_clock_budget_is_marked_beside_its_cpu_share():
-    assert report._share_note({"cpu_share": 0.64, "budget_clock": "cpu"}) == " (CPU 64 %)"
-    wall = {"cpu_share": 0.73, "budget_clock": "wall"}
-    assert report._share_note(wall) == " (CPU 73 %, wall-clock budget)"
-    assert report._share_note({"cpu_share": None, "budget_clock": "wall"}) == (
+def test_each_seed_shows_what_its_budget_bought_and_its_clock():
+    seed = {"iteration": 87, "agent_steps": 16_704_000, "cpu_share": 0.64, "budget_clock": "cpu"}
+    assert report._seed_note(seed) == " (87 iterations, 16.7 M agent-steps, CPU 64 %)"
+    one = {"iteration": 1, "agent_steps": 240, "cpu_share": 0.73, "budget_clock": "wall"}
+    assert report._seed_note(one) == " (1 iteration, 240 agent-steps, CPU 73 %, wall-clock budget)"
+    assert report._seed_note({"agent_steps": 24_000, "budget_clock": "cpu"}) == (
+        " (24.0 k agent-steps)"
+    )
+    assert report._seed_note({"cpu_share": None, "budget_clock": "wall"}) == (
         " (wall-clock budget)"
     )
-    assert report._share_note({"cpu_share": None, "budget_clock": "cpu"}) == ""
+    assert report._seed_note({"cpu_share": None, "budget_clock": "cpu"}) == ""

@@ -63,12 +63,27 @@ def cell_result(out: Path, cell: Any) -> dict[str, Any] | None:
     return digest
 
 
-def _share_note(seed: dict[str, Any]) -> str:
-    """`` (CPU 64 %)`` after a seed's mean, and whether its budget was wall-clock time."""
-    wall = seed.get("budget_clock", "cpu") == "wall"
-    if not seed.get("cpu_share"):
-        return " (wall-clock budget)" if wall else ""
-    return f" (CPU {100 * seed['cpu_share']:.0f} %" + (", wall-clock budget)" if wall else ")")
+def _count(n: int) -> str:
+    """An agent-step count in a few digits: 240, 24.0 k, 16.7 M."""
+    if n >= 1_000_000:
+        return f"{n / 1e6:.1f} M"
+    return f"{n / 1e3:.1f} k" if n >= 1_000 else str(n)
+
+
+def _seed_note(seed: dict[str, Any]) -> str:
+    """`` (87 iterations, 16.7 M agent-steps, CPU 64 %)`` after a seed's mean: what its budget
+    bought, and whether that budget was wall-clock time."""
+    parts = []
+    if seed.get("iteration") is not None:
+        its = seed["iteration"]
+        parts.append(f"{its} iteration" + ("" if its == 1 else "s"))
+    if seed.get("agent_steps") is not None:
+        parts.append(f"{_count(seed['agent_steps'])} agent-steps")
+    if seed.get("cpu_share"):
+        parts.append(f"CPU {100 * seed['cpu_share']:.0f} %")
+    if seed.get("budget_clock", "cpu") == "wall":
+        parts.append("wall-clock budget")
+    return f" ({', '.join(parts)})" if parts else ""
 
 
 def paper_number(experiment: str, labels: dict[str, str]) -> str | None:
@@ -234,7 +249,7 @@ def markdown(data: dict[str, Any]) -> str:
     for g in groups:
         labels = [TASK_NAMES.get(v, v) for v in g["labels"].values()]
         seeds = ", ".join(
-            f"{s['seed']}: {s['policy']['mean_return']:.2f}" + _share_note(s) for s in g["seeds"]
+            f"{s['seed']}: {s['policy']['mean_return']:.2f}" + _seed_note(s) for s in g["seeds"]
         )
         if g["unfinished_seeds"]:
             seeds += (", " if seeds else "") + f"unfinished {g['unfinished_seeds']}"
@@ -268,7 +283,8 @@ def markdown(data: dict[str, Any]) -> str:
     lines += [
         "",
         "Global return, mean over every evaluation episode of every finished seed ± standard "
-        "error; heuristic and random on the same episodes. CPU: a seed's CPU time over its wall "
+        "error; heuristic and random on the same episodes. Beside each seed: the iterations and "
+        "agent-steps its budget bought, and its CPU time over its wall "
         "time where the grid recorded it (100 % is one busy core). Budgets count CPU time, so a "
         'lower share only means the seed took longer; a seed marked "wall-clock budget" (cells '
         "started before the grid counted CPU time) trained less than its budget says when its "
