@@ -6,16 +6,19 @@ Every call first reports the cells that are finished, then runs the rest ``--job
 next call with the same arguments; ``--time-limit`` starts only the cells that can finish
 within it.  ``--report-only`` writes the files from what has finished;
 ``--refresh-baselines`` replays the heuristic and random columns of finished cells
-(:mod:`madrl_fast.experiments.baselines`) and reports, training nothing.
+(:mod:`madrl_fast.experiments.baselines`) and reports, training nothing; ``--supersede`` sets
+the selected cells' results aside (:mod:`madrl_fast.experiments.supersede`) so that the next
+call trains them again.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
-from madrl_fast.experiments import baselines, grid, report
+from madrl_fast.experiments import baselines, grid, report, supersede
 from madrl_fast.experiments.definitions import EXPERIMENTS, Experiment
 from madrl_fast.runner.cli import parse_args as parse_train_args
 
@@ -118,6 +121,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="replay the current heuristic and random policy on every finished cell's "
         "evaluation episodes (after a heuristic changed), then report; trains nothing",
     )
+    parser.add_argument(
+        "--supersede",
+        action="store_true",
+        help="move the selected cells' run directories, logs and records (--cells, --tasks or "
+        "--algos) to OUT/superseded/<time>/ and report without them, training nothing: the "
+        "next call trains them again (after a change to the code they run)",
+    )
     return parser
 
 
@@ -132,6 +142,10 @@ def main(argv: list[str] | None = None) -> dict | None:
         parser.error(f"--budget-minutes: expected a positive number, got {args.budget_minutes}")
     if args.time_limit is not None and not args.time_limit > 0:
         parser.error(f"--time-limit: expected a positive number of minutes, got {args.time_limit}")
+    if args.supersede and (args.dry_run or args.report_only or args.refresh_baselines):
+        parser.error("--supersede: trains and reports nothing else; use it alone")
+    if args.supersede and args.tasks is None and args.algos is None and args.cells is None:
+        parser.error("--supersede: name the cells to set aside with --cells, --tasks or --algos")
     exp = EXPERIMENTS[args.name](args.seeds, args.budget_minutes)
     if args.tasks is not None:
         known = sorted({c.env for c in exp.cells})
@@ -183,7 +197,7 @@ def main(argv: list[str] | None = None) -> dict | None:
                 was = new["baselines_refreshed"]["previous_heuristic_mean"]
                 now = new["heuristic"]["mean_return"] if new["heuristic"] else None
                 print(f"refreshed {s.cell.key}: heuristic {was} -> {now}")
-    elif not args.report_only:
+    elif not args.report_only and not args.supersede:
         outcome = grid.run(statuses, args.out, args.jobs, extra, time_limit_min=args.time_limit)
         for key, code, log in outcome["failed"]:
             print(f"failed: {key} (exit {code}), log {log}", file=sys.stderr)
@@ -197,7 +211,14 @@ def main(argv: list[str] | None = None) -> dict | None:
         exp_all.command = exp.command.replace(f"--seeds {args.seeds}", f"--seeds {shown}")
         exp = exp_all
     try:
-        data = report.write(args.out, exp)
+        if args.supersede:
+            dest, moved = supersede.supersede(args.out, exp, todo)
+            for cell in moved:
+                print(f"superseded {cell.key}")
+            print(f"moved to {dest}; the same command without --supersede trains them again")
+            data = json.loads((args.out / f"{args.name}.json").read_text())
+        else:
+            data = report.write(args.out, exp)
     except ValueError as e:  # it would drop results that the report on disk has
         parser.error(str(e))
     print(f"wrote {args.out / (args.name + '.json')} and {args.out / (args.name + '.md')}")

@@ -86,6 +86,15 @@ def take_lock(directory: Path) -> bool:
     return False
 
 
+def held(directory: Path) -> bool:
+    """A live grid process holds the cell's lock (it is training the cell now)."""
+    try:
+        holder = int((directory / LOCK_FILE).read_text() or "0")
+    except (OSError, ValueError):
+        return False
+    return holder > 0 and _alive(holder)
+
+
 def release_lock(directory: Path) -> None:
     (directory / LOCK_FILE).unlink(missing_ok=True)
 

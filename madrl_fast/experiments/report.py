@@ -309,14 +309,18 @@ def _finished_seeds(data: dict[str, Any], with_curve: bool) -> set[tuple]:
     }
 
 
-def losses(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
+def losses(
+    old: dict[str, Any], new: dict[str, Any], dropping: frozenset | set = frozenset()
+) -> list[str]:
     """What a report ``new`` would drop from the report ``old`` it replaces: finished seeds,
-    Fig. 6 points, training curves of a curve figure (run directories and records missing)."""
-    lost = [f"{dict(labels)} seed {seed}" for labels, seed in
-            sorted(_finished_seeds(old, False) - _finished_seeds(new, False))]  # fmt: skip
+    Fig. 6 points, training curves of a curve figure (run directories and records missing);
+    ``dropping``: the (group labels, seed) pairs dropped on purpose (superseded cells)."""
+    meant = {(tuple(sorted(labels)), seed) for labels, seed in dropping}
+    gone = _finished_seeds(old, False) - _finished_seeds(new, False) - meant
+    lost = [f"{dict(labels)} seed {seed}" for labels, seed in sorted(gone)]
     if new.get("experiment") in CURVE_FIGURES:
-        lost += [f"the training curve of {dict(labels)} seed {seed}" for labels, seed in
-                 sorted(_finished_seeds(old, True) - _finished_seeds(new, True))]  # fmt: skip
+        gone = _finished_seeds(old, True) - _finished_seeds(new, True) - meant
+        lost += [f"the training curve of {dict(pair[0])} seed {pair[1]}" for pair in sorted(gone)]
     points = {(p["method"], p["n_walkers"], p["episodes"]) for p in new.get("points") or []}
     lost += [f"the point {p['method']} at {p['n_walkers']} walkers ({p['episodes']} episodes)"
              for p in old.get("points") or []
@@ -324,18 +328,19 @@ def losses(old: dict[str, Any], new: dict[str, Any]) -> list[str]:
     return lost
 
 
-def write(out: Path, exp: Experiment) -> dict[str, Any]:
+def write(out: Path, exp: Experiment, dropping: frozenset | set = frozenset()) -> dict[str, Any]:
     """Writes ``OUT/NAME.json`` and ``OUT/NAME.md`` (and the figure, for a figure); returns the
     JSON's content.  A hand-written ``OUT/NAME.notes.md`` (what limits the cells that fall short,
     with the measurements behind it) is appended to the Markdown as it is.
 
     Raises ``ValueError``, writing nothing, when the report would drop results that the one it
     replaces has (their run directories and records are not under ``OUT``): results are not
-    lost to a report written on a machine that lacks them."""
+    lost to a report written on a machine that lacks them; ``dropping`` names the (group
+    labels, seed) pairs it may drop (:mod:`madrl_fast.experiments.supersede`)."""
     data = collect(out, exp)
     previous = out / f"{exp.name}.json"
     if previous.exists():
-        lost = losses(json.loads(previous.read_text()), json.loads(json.dumps(data)))
+        lost = losses(json.loads(previous.read_text()), json.loads(json.dumps(data)), dropping)
         if lost:
             raise ValueError(
                 f"refusing to overwrite {previous}: it has {len(lost)} result(s) that neither a "
