@@ -5,8 +5,10 @@ longer says what the code does.  ``supersede`` moves each selected cell's run di
 (``OUT/runs/<key>``), log (``OUT/logs/<key>.log``) and record (``OUT/cells/<key>.json``) under
 ``OUT/superseded/<UTC time>/`` (kept, not deleted: the old record stays beside the new one)
 and rewrites the experiment's report without them; the ordinary command then trains them as
-new cells, resumably.  It refuses, moving nothing, while a grid process runs one of the cells,
-and when the report could not be rewritten anyway (other results missing on this machine).
+new cells, resumably.  A cell that another experiment shares (Fig. 3 reuses Table 4's) leaves
+that one's report to be rewritten once the cell has trained again.  It refuses, moving
+nothing, while a grid process runs one of the cells, and when the report could not be
+rewritten anyway (other results missing on this machine).
 """
 
 from __future__ import annotations
