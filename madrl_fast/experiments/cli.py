@@ -14,7 +14,6 @@ call trains them again.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -212,11 +211,10 @@ def main(argv: list[str] | None = None) -> dict | None:
         exp = exp_all
     try:
         if args.supersede:
-            dest, moved = supersede.supersede(args.out, exp, todo)
+            dest, moved, data = supersede.supersede(args.out, exp, todo)
             for cell in moved:
                 print(f"superseded {cell.key}")
             print(f"moved to {dest}; the same command without --supersede trains them again")
-            data = json.loads((args.out / f"{args.name}.json").read_text())
         else:
             data = report.write(args.out, exp)
     except ValueError as e:  # it would drop results that the report on disk has

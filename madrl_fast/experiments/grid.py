@@ -52,6 +52,11 @@ def run_dir(out: Path, cell: Cell) -> Path:
     return out / "runs" / cell.key
 
 
+def log_path(out: Path, cell: Cell) -> Path:
+    """The cell's training output, appended to by every process that runs it."""
+    return out / "logs" / f"{cell.key}.log"
+
+
 def _alive(pid: int) -> bool:
     try:
         os.kill(pid, 0)
@@ -72,11 +77,7 @@ def take_lock(directory: Path) -> bool:
         try:
             fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
         except FileExistsError:
-            try:
-                holder = int(path.read_text() or "0")
-            except (OSError, ValueError):
-                holder = 0
-            if holder and _alive(holder):
+            if held(directory):
                 return False
             path.unlink(missing_ok=True)  # stale: its process is gone
             continue
@@ -295,10 +296,10 @@ def run(
                 if not take_lock(s.run_dir):
                     print(f"busy   {s.cell.key} (another grid process runs it)", flush=True)
                     continue
-                log_path = out / "logs" / f"{s.cell.key}.log"
-                log_path.parent.mkdir(parents=True, exist_ok=True)
+                log_file = log_path(out, s.cell)
+                log_file.parent.mkdir(parents=True, exist_ok=True)
                 s.run_dir.parent.mkdir(parents=True, exist_ok=True)
-                log = open(log_path, "a")  # noqa: SIM115 (closed when the child ends)
+                log = open(log_file, "a")  # noqa: SIM115 (closed when the child ends)
                 cmd = command(s, extra)
                 log.write(f"$ {' '.join(cmd)}\n")
                 log.flush()
@@ -326,7 +327,7 @@ def run(
                     share = f"{cpu_s / 60:.1f} CPU-min in {wall_s / 60:.1f} min"
                     print(f"done   {s.cell.key} ({share})", flush=True)
                 else:
-                    failed.append((s.cell.key, code, str(out / "logs" / f"{s.cell.key}.log")))
+                    failed.append((s.cell.key, code, str(log_path(out, s.cell))))
                     print(f"FAILED {s.cell.key} (exit {code}; see its log)", flush=True)
     except KeyboardInterrupt:
         # The children got the same SIGINT: let them checkpoint and evaluate.

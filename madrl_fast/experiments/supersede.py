@@ -7,15 +7,16 @@ longer says what the code does.  ``supersede`` moves each selected cell's run di
 and rewrites the experiment's report without them; the ordinary command then trains them as
 new cells, resumably.  A cell that another experiment shares (Fig. 3 reuses Table 4's) leaves
 that one's report to be rewritten once the cell has trained again.  It refuses, moving
-nothing, while a grid process runs one of the cells, and when the report could not be
-rewritten anyway (other results missing on this machine).
+nothing, while a grid process runs one of the cells; when the report cannot be rewritten
+(other results missing on this machine: ``report.write`` refuses), everything moved goes
+back where it was.
 """
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
+from typing import Any
 
 from madrl_fast.experiments import archive, grid, report
 from madrl_fast.experiments.cells import Cell
@@ -28,18 +29,18 @@ def _paths(out: Path, cell: Cell) -> dict[str, Path]:
     """What a cell has under ``out``, by the folder it lies in."""
     return {
         "runs": grid.run_dir(out, cell),
-        "logs": out / "logs" / f"{cell.key}.log",
+        "logs": grid.log_path(out, cell),
         archive.RECORDS_DIR: archive.record_path(out, cell.key),
     }
 
 
 def supersede(
     out: Path, exp: Experiment, cells: list[Cell], stamp: str | None = None
-) -> tuple[Path, list[Cell]]:
+) -> tuple[Path, list[Cell], dict[str, Any]]:
     """Moves what ``cells`` (cells of ``exp``) have under ``out`` to
     ``out/superseded/<stamp>/`` and rewrites ``exp``'s report without them; returns that
-    folder and the cells that had something to move.  ``stamp`` defaults to the UTC time,
-    ``20261225T1203Z``."""
+    folder, the cells that had something to move and the report's content.  ``stamp``
+    defaults to the UTC time, ``20261225T1203Z``."""
     busy = [c.key for c in cells if grid.held(grid.run_dir(out, c))]
     if busy:
         raise ValueError(f"--supersede: a grid process is running {busy}; stop it first")
@@ -47,14 +48,6 @@ def supersede(
     if not present:
         keys = [c.key for c in cells]
         raise ValueError(f"--supersede: none of {keys} has a run directory or record to move")
-    previous = out / f"{exp.name}.json"
-    if previous.exists():
-        lost = report.losses(json.loads(previous.read_text()), report.collect(out, exp))
-        if lost:
-            raise ValueError(
-                f"--supersede: the report {previous} cannot be rewritten here even before "
-                f"anything moves ({len(lost)} result(s) missing, first: {lost[0]}); moved nothing"
-            )
     dest = out / SUPERSEDED_DIR / (stamp or time.strftime("%Y%m%dT%H%MZ", time.gmtime()))
     moved: list[tuple[Path, Path]] = []
     try:
@@ -67,9 +60,9 @@ def supersede(
                     target.parent.mkdir(parents=True, exist_ok=True)
                     path.rename(target)
                     moved.append((path, target))
-        report.write(out, exp, dropping={(c.group, c.seed) for c in present})
+        data = report.write(out, exp, dropping={(c.group, c.seed) for c in present})
     except BaseException:  # put back what moved: the cells stay as they were
         for path, target in reversed(moved):
             target.rename(path)
         raise
-    return dest, present
+    return dest, present, data
